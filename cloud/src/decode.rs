@@ -1,0 +1,123 @@
+//! Wire frame → decoded colour and depth, validated against the session.
+
+use std::time::Instant;
+
+use image::RgbImage;
+use semlink_proto::pb;
+use semlink_proto::Intrinsics;
+use semlink_rgbd::color::{ColorCodec, JpegCodec, RawColorCodec};
+use semlink_rgbd::depth::DepthCodecKind;
+use semlink_rgbd::DepthImage;
+
+use crate::{CloudError, CloudResult};
+
+/// What a session agreed on in its hello.
+#[derive(Debug, Clone)]
+pub struct SessionFormat {
+    pub color_codec: pb::ColorCodec,
+    pub depth_codec: DepthCodecKind,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A decoded frame; either half may be absent (they are paired later).
+#[derive(Debug, Clone)]
+pub struct DecodedFrame {
+    pub sequence: u64,
+    pub intrinsics: Intrinsics,
+    pub rgb: Option<(u64, RgbImage)>,
+    pub depth: Option<(u64, DepthImage)>,
+    pub color_bytes: usize,
+    pub depth_bytes: usize,
+    pub edge_dropped_total: u64,
+    pub decode_us: u32,
+}
+
+pub struct FrameDecoder {
+    format: SessionFormat,
+    color: Box<dyn ColorCodec>,
+}
+
+impl FrameDecoder {
+    pub fn new(format: SessionFormat) -> CloudResult<Self> {
+        let color: Box<dyn ColorCodec> = match format.color_codec {
+            pb::ColorCodec::Jpeg => Box::new(JpegCodec::new(90)?),
+            pb::ColorCodec::Raw => Box::new(RawColorCodec { width: format.width, height: format.height }),
+            other => {
+                return Err(CloudError::Unsupported(format!(
+                    "colour codec {} is not served by this cloud (no model loaded)",
+                    other.as_str_name()
+                )))
+            }
+        };
+        Ok(Self { format, color })
+    }
+
+    pub fn process(&mut self, frame: &pb::Frame) -> CloudResult<DecodedFrame> {
+        let t0 = Instant::now();
+        let header = frame.header.as_ref().ok_or(CloudError::MalformedFrame("frame without header".into()))?;
+        let intrinsics = header.checked_intrinsics()?;
+        let (w, h) = (self.format.width, self.format.height);
+        if (header.width, header.height) != (w, h) {
+            return Err(CloudError::MalformedFrame(format!(
+                "header says {}x{}, the session was opened for {w}x{h}",
+                header.width, header.height
+            )));
+        }
+        if frame.color.is_none() && frame.depth.is_none() {
+            return Err(CloudError::MalformedFrame("frame carries neither colour nor depth".into()));
+        }
+        let rgb = match &frame.color {
+            Some(c) => {
+                if c.codec != self.format.color_codec as i32 || header.color_codec != c.codec {
+                    return Err(CloudError::MalformedFrame(format!(
+                        "colour codec {} differs from the session's {}",
+                        c.codec,
+                        self.format.color_codec.as_str_name()
+                    )));
+                }
+                let img = self.color.decode(c)?;
+                check_size("colour image", img.dimensions(), (w, h))?;
+                Some((header.rgb_stamp_ns, img))
+            }
+            None => None,
+        };
+        let depth = match &frame.depth {
+            Some(d) => {
+                if d.codec != self.format.depth_codec.id() as i32 {
+                    return Err(CloudError::MalformedFrame(format!(
+                        "depth codec {} differs from the session's {}",
+                        d.codec,
+                        self.format.depth_codec.name()
+                    )));
+                }
+                check_size("depth image", (d.width, d.height), (w, h))?;
+                Some((header.depth_stamp_ns, DepthCodecKind::decode(d)?))
+            }
+            None => None,
+        };
+        Ok(DecodedFrame {
+            sequence: header.sequence,
+            intrinsics,
+            rgb,
+            depth,
+            color_bytes: frame.color.as_ref().map_or(0, |c| c.data.len()),
+            depth_bytes: frame.depth.as_ref().map_or(0, |d| d.data.len()),
+            edge_dropped_total: header.edge_dropped_total,
+            decode_us: t0.elapsed().as_micros().min(u128::from(u32::MAX)) as u32,
+        })
+    }
+}
+
+fn check_size(what: &'static str, found: (u32, u32), expected: (u32, u32)) -> CloudResult<()> {
+    if found == expected {
+        return Ok(());
+    }
+    Err(CloudError::Rgbd(semlink_rgbd::RgbdError::Dimensions {
+        what,
+        expected_w: expected.0,
+        expected_h: expected.1,
+        found_w: found.0,
+        found_h: found.1,
+    }))
+}

@@ -1,0 +1,34 @@
+use tonic::Status;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CloudError {
+    #[error("invalid or missing bearer token")]
+    Unauthenticated,
+    #[error("{0}")]
+    BadHello(String),
+    #[error("{0}")]
+    Unsupported(String),
+    #[error("malformed frame: {0}")]
+    MalformedFrame(String),
+    #[error(transparent)]
+    Rgbd(#[from] semlink_rgbd::RgbdError),
+    #[error(transparent)]
+    Proto(#[from] semlink_proto::ProtoError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+pub type CloudResult<T> = Result<T, CloudError>;
+
+impl From<CloudError> for Status {
+    fn from(e: CloudError) -> Self {
+        let msg = e.to_string();
+        match e {
+            CloudError::Unauthenticated => Status::unauthenticated(msg),
+            CloudError::BadHello(_) | CloudError::MalformedFrame(_) | CloudError::Proto(_) => Status::invalid_argument(msg),
+            CloudError::Unsupported(_) => Status::failed_precondition(msg),
+            CloudError::Rgbd(_) => Status::invalid_argument(msg),
+            CloudError::Internal(_) => Status::internal(msg),
+        }
+    }
+}

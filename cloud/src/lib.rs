@@ -1,0 +1,26 @@
+//! semlink cloud service.
+//!
+//! Data path: [`ingest`] (gRPC Uplink: auth, session hello, frames) →
+//! [`decode`] (colour and depth payloads back to images) → [`align`] (pair
+//! colour with depth by timestamp) → [`record`] (write a TUM-layout dump).
+//! [`pipeline`] runs one worker thread per robot; [`api`] serves `/healthz`,
+//! `/metrics` and `/sessions` over HTTP on the same port; [`server`] binds it all.
+
+pub mod align;
+pub mod api;
+pub mod auth;
+pub mod decode;
+pub mod error;
+pub mod ingest;
+pub mod metrics;
+pub mod pipeline;
+pub mod record;
+pub mod server;
+pub mod session;
+
+pub use error::{CloudError, CloudResult};
+
+pub mod prelude {
+    pub use crate::error::{CloudError, CloudResult};
+    pub use crate::server::{serve, ServerConfig};
+}

@@ -1,0 +1,62 @@
+//! `semlink-cloud`: the semlink cloud service.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+
+use semlink_cloud::server::{serve, ServerConfig};
+
+#[derive(Parser)]
+#[command(name = "semlink-cloud", version, about = "semlink cloud service")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Receive edge streams (gRPC) and serve /healthz, /metrics, /sessions (HTTP) on one port.
+    Serve {
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        listen: SocketAddr,
+        /// File holding the bearer token edges must present.
+        #[arg(long)]
+        token_file: PathBuf,
+        /// Received frames are written here as TUM-layout dumps: OUT/<robot>/run-<id>/.
+        #[arg(long)]
+        out: PathBuf,
+        /// Colour–depth pairing bound in ms.
+        #[arg(long, default_value_t = 20.0)]
+        max_diff_ms: f64,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Serve { listen, token_file, out, max_diff_ms } => {
+            let token = std::fs::read_to_string(&token_file)
+                .with_context(|| format!("reading token file {}", token_file.display()))?;
+            if token.trim().is_empty() {
+                bail!("token file {} is empty", token_file.display());
+            }
+            if !(0.0..=1000.0).contains(&max_diff_ms) {
+                bail!("--max-diff-ms must be within 0..1000");
+            }
+            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            runtime.block_on(async {
+                let shutdown = async {
+                    let _ = tokio::signal::ctrl_c().await;
+                    tracing::info!("shutting down");
+                };
+                let cfg = ServerConfig { listen, token, out, max_diff_ns: (max_diff_ms * 1e6) as u64 };
+                serve(cfg, shutdown).await.context("semlink-cloud serve")
+            })
+        }
+    }
+}

@@ -1,0 +1,144 @@
+//! The cloud's threads: one worker per edge run (robot id + run id), fed by
+//! the ingest streams through a bounded channel. A worker is a plain sequence
+//! of stages — dedup → [`FrameDecoder`] → [`FrameAligner`] → [`DumpRecorder`] —
+//! and answers each frame with an ack. Shutdown: the worker ends when every
+//! sender is dropped, flushing the aligner.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use semlink_proto::pb;
+use tokio::sync::mpsc;
+
+use crate::align::FrameAligner;
+use crate::decode::{FrameDecoder, SessionFormat};
+use crate::metrics::Metrics;
+use crate::record::DumpRecorder;
+use crate::session::SessionStats;
+use crate::{CloudError, CloudResult};
+
+pub struct Job {
+    pub frame: pb::Frame,
+    pub format: Arc<SessionFormat>,
+    pub stats: Arc<SessionStats>,
+    pub reply: mpsc::Sender<pb::FrameAck>,
+}
+
+#[derive(Clone)]
+pub struct RunHandle {
+    pub jobs: mpsc::Sender<Job>,
+    /// Highest sequence this run's worker has accepted.
+    pub last_sequence: Arc<AtomicU64>,
+    pub dump_dir: PathBuf,
+}
+
+pub struct Pipelines {
+    out: PathBuf,
+    max_diff_ns: u64,
+    metrics: Arc<Metrics>,
+    runs: Mutex<HashMap<(String, u64), RunHandle>>,
+}
+
+impl Pipelines {
+    pub fn new(out: PathBuf, max_diff_ns: u64, metrics: Arc<Metrics>) -> Self {
+        Self { out, max_diff_ns, metrics, runs: Mutex::new(HashMap::new()) }
+    }
+
+    /// The worker of this edge run, started on first use; a reconnecting
+    /// edge finds the same worker and its dedup state.
+    pub fn run(&self, robot_id: &str, run_id: u64) -> CloudResult<RunHandle> {
+        let mut runs = self.runs.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(h) = runs.get(&(robot_id.to_string(), run_id)) {
+            if !h.jobs.is_closed() {
+                return Ok(h.clone());
+            }
+        }
+        let (tx, rx) = mpsc::channel(16);
+        let last_sequence = Arc::new(AtomicU64::new(0));
+        let recorder = DumpRecorder::new(&self.out, robot_id, run_id);
+        let handle = RunHandle { jobs: tx, last_sequence: Arc::clone(&last_sequence), dump_dir: recorder.dir().to_path_buf() };
+        let worker = RunWorker {
+            decoder: None,
+            aligner: FrameAligner::new(self.max_diff_ns),
+            recorder,
+            last_sequence,
+            metrics: Arc::clone(&self.metrics),
+        };
+        std::thread::Builder::new()
+            .name(format!("run-{robot_id}-{run_id}"))
+            .spawn(move || worker.run(rx))
+            .map_err(|e| CloudError::Internal(format!("cannot start worker: {e}")))?;
+        runs.insert((robot_id.to_string(), run_id), handle.clone());
+        Ok(handle)
+    }
+}
+
+struct RunWorker {
+    decoder: Option<(Arc<SessionFormat>, FrameDecoder)>,
+    aligner: FrameAligner,
+    recorder: DumpRecorder,
+    last_sequence: Arc<AtomicU64>,
+    metrics: Arc<Metrics>,
+}
+
+impl RunWorker {
+    fn run(mut self, mut jobs: mpsc::Receiver<Job>) {
+        while let Some(job) = jobs.blocking_recv() {
+            let ack = self.process(&job);
+            // A closed reply channel means the session ended; its edge will re-send.
+            let _ = job.reply.blocking_send(ack);
+        }
+        let n = self.aligner.flush();
+        self.metrics.unpaired.inc_by(n);
+    }
+
+    fn process(&mut self, job: &Job) -> pb::FrameAck {
+        let sequence = job.frame.header.as_ref().map_or(0, |h| h.sequence);
+        let mut ack = pb::FrameAck { sequence, status: pb::AckStatus::Ok as i32, detail: String::new(), decode_us: 0 };
+        if sequence <= self.last_sequence.load(Ordering::Relaxed) {
+            ack.status = pb::AckStatus::Duplicate as i32;
+            job.stats.frames_duplicate.fetch_add(1, Ordering::Relaxed);
+            self.metrics.frame("duplicate");
+            return ack;
+        }
+        match self.decode_align_record(job) {
+            Ok(decode_us) => {
+                ack.decode_us = decode_us;
+                self.last_sequence.store(sequence, Ordering::Relaxed);
+                job.stats.frames_ok.fetch_add(1, Ordering::Relaxed);
+                self.metrics.frame("ok");
+            }
+            Err(e) => {
+                tracing::warn!(sequence, error = %e, "rejecting frame");
+                ack.status = pb::AckStatus::Rejected as i32;
+                ack.detail = e.to_string();
+                job.stats.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                self.metrics.frame("rejected");
+            }
+        }
+        ack
+    }
+
+    fn decode_align_record(&mut self, job: &Job) -> CloudResult<u32> {
+        let decoder = match &mut self.decoder {
+            Some((format, decoder)) if Arc::ptr_eq(format, &job.format) => decoder,
+            slot => &mut slot.insert((Arc::clone(&job.format), FrameDecoder::new((*job.format).clone())?)).1,
+        };
+        let decoded = decoder.process(&job.frame)?;
+        self.metrics.decode_seconds.observe(f64::from(decoded.decode_us) * 1e-6);
+        self.metrics.add_bytes("color", decoded.color_bytes as u64);
+        self.metrics.add_bytes("depth", decoded.depth_bytes as u64);
+        job.stats.color_bytes.fetch_add(decoded.color_bytes as u64, Ordering::Relaxed);
+        job.stats.depth_bytes.fetch_add(decoded.depth_bytes as u64, Ordering::Relaxed);
+        let before = job.stats.edge_dropped_total.swap(decoded.edge_dropped_total, Ordering::Relaxed);
+        self.metrics.edge_dropped.inc_by(decoded.edge_dropped_total.saturating_sub(before));
+        let unpaired_before = self.aligner.unpaired();
+        for pair in self.aligner.process(decoded.rgb, decoded.depth) {
+            self.recorder.process(&pair, &decoded.intrinsics)?;
+        }
+        self.metrics.unpaired.inc_by(self.aligner.unpaired() - unpaired_before);
+        Ok(decoded.decode_us)
+    }
+}

@@ -1,0 +1,210 @@
+//! `semlink-edge bench`: bytes and milliseconds per frame of every colour and
+//! depth codec on a dump, median over frames, every depth round trip checked.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use serde::Serialize;
+
+use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::depth::DepthCodecKind;
+use semlink_rgbd::quality::psnr_db;
+use semlink_rgbd::tum::TumDump;
+use semlink_rgbd::RgbdError;
+
+use crate::EdgeResult;
+
+pub const JPEG_QUALITIES: [u8; 5] = [50, 75, 85, 90, 95];
+
+#[derive(Debug, Serialize)]
+pub struct ColorRow {
+    pub bytes_per_frame: f64,
+    pub encode_ms: f64,
+    pub decode_ms: f64,
+    pub psnr_db: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct DepthRow {
+    pub bytes_per_frame: f64,
+    pub encode_ms: f64,
+    pub decode_ms: f64,
+    pub ratio_vs_raw: f64,
+    pub ratio_vs_png: f64,
+    pub lossless: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct BenchReport {
+    pub dump: String,
+    pub frames: usize,
+    pub width: u32,
+    pub height: u32,
+    pub color: BTreeMap<String, ColorRow>,
+    pub depth: BTreeMap<String, DepthRow>,
+}
+
+#[derive(Default)]
+struct Samples {
+    bytes: Vec<f64>,
+    encode_ms: Vec<f64>,
+    decode_ms: Vec<f64>,
+    psnr: Vec<f64>,
+    lossless: bool,
+}
+
+/// Depth baselines measured beside the wire codecs: plain zstd of the raw frame.
+#[derive(Clone, Copy)]
+enum DepthMethod {
+    Wire(DepthCodecKind),
+    Zstd(i32),
+}
+
+impl DepthMethod {
+    fn name(self) -> String {
+        match self {
+            Self::Wire(k) => k.name(),
+            Self::Zstd(level) => format!("zstd{level}"),
+        }
+    }
+
+    fn round_trip(self, depth: &semlink_rgbd::frame::DepthImage) -> EdgeResult<(usize, f64, f64, bool)> {
+        let t0 = Instant::now();
+        match self {
+            Self::Wire(kind) => {
+                let payload = kind.encode(depth)?;
+                let t1 = Instant::now();
+                let back = DepthCodecKind::decode(&payload)?;
+                let t2 = Instant::now();
+                Ok((payload.data.len(), ms(t1 - t0), ms(t2 - t1), back == *depth))
+            }
+            Self::Zstd(level) => {
+                let raw: Vec<u8> = depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect();
+                let z = zstd::bulk::compress(&raw, level).map_err(|e| RgbdError::Unsupported(e.to_string()))?;
+                let t1 = Instant::now();
+                let back = zstd::bulk::decompress(&z, raw.len()).map_err(|e| RgbdError::Unsupported(e.to_string()))?;
+                let t2 = Instant::now();
+                Ok((z.len(), ms(t1 - t0), ms(t2 - t1), back == raw))
+            }
+        }
+    }
+}
+
+pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeResult<BenchReport> {
+    let n = max_frames.unwrap_or(usize::MAX).min(dump.len());
+    let mut jpegs: Vec<JpegCodec> = JPEG_QUALITIES.iter().map(|&q| JpegCodec::new(q)).collect::<Result<_, _>>()?;
+    let depth_methods = [
+        DepthMethod::Wire(DepthCodecKind::Raw),
+        DepthMethod::Wire(DepthCodecKind::Png),
+        DepthMethod::Zstd(3),
+        DepthMethod::Zstd(19),
+        DepthMethod::Wire(DepthCodecKind::RvlZstd { level: 1 }),
+        DepthMethod::Wire(DepthCodecKind::PaletteRc),
+    ];
+    let mut color: Vec<Samples> = jpegs.iter().map(|_| Samples::default()).collect();
+    let mut depth: Vec<Samples> = depth_methods.iter().map(|_| Samples { lossless: true, ..Samples::default() }).collect();
+    let bar = if progress { ProgressBar::new(n as u64) } else { ProgressBar::hidden() };
+    let (mut width, mut height) = (0, 0);
+    for i in 0..n {
+        let frame = dump.load(i)?;
+        (width, height) = (frame.width(), frame.height());
+        for (codec, s) in jpegs.iter_mut().zip(&mut color) {
+            let t0 = Instant::now();
+            let payload = codec.encode(&frame.rgb)?;
+            let t1 = Instant::now();
+            let back = codec.decode(&payload)?;
+            let t2 = Instant::now();
+            s.bytes.push(payload.data.len() as f64);
+            s.encode_ms.push(ms(t1 - t0));
+            s.decode_ms.push(ms(t2 - t1));
+            s.psnr.push(psnr_db(&frame.rgb, &back).unwrap_or(0.0));
+        }
+        for (method, s) in depth_methods.iter().zip(&mut depth) {
+            let (bytes, enc, dec, exact) = method.round_trip(&frame.depth)?;
+            s.bytes.push(bytes as f64);
+            s.encode_ms.push(enc);
+            s.decode_ms.push(dec);
+            s.lossless &= exact;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let raw_bytes = median(&mut depth[0].bytes.clone());
+    let png_bytes = median(&mut depth[1].bytes.clone());
+    Ok(BenchReport {
+        dump: dump.dir().display().to_string(),
+        frames: n,
+        width,
+        height,
+        color: jpegs
+            .iter()
+            .zip(color)
+            .map(|(c, mut s)| {
+                let row = ColorRow {
+                    bytes_per_frame: median(&mut s.bytes),
+                    encode_ms: median(&mut s.encode_ms),
+                    decode_ms: median(&mut s.decode_ms),
+                    psnr_db: median(&mut s.psnr),
+                };
+                (c.name(), row)
+            })
+            .collect(),
+        depth: depth_methods
+            .iter()
+            .zip(depth)
+            .map(|(m, mut s)| {
+                let bytes = median(&mut s.bytes);
+                let row = DepthRow {
+                    bytes_per_frame: bytes,
+                    encode_ms: median(&mut s.encode_ms),
+                    decode_ms: median(&mut s.decode_ms),
+                    ratio_vs_raw: raw_bytes / bytes.max(1.0),
+                    ratio_vs_png: png_bytes / bytes.max(1.0),
+                    lossless: s.lossless,
+                };
+                (m.name(), row)
+            })
+            .collect(),
+    })
+}
+
+impl BenchReport {
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "semlink-edge bench: {} ({} frames, {}x{}), medians per frame\n\ncolour codec     bytes/frame  encode ms  decode ms  PSNR dB\n",
+            self.dump, self.frames, self.width, self.height
+        );
+        for (name, r) in &self.color {
+            s.push_str(&format!(
+                "{name:<16} {:>11.0} {:>10.2} {:>10.2} {:>8.2}\n",
+                r.bytes_per_frame, r.encode_ms, r.decode_ms, r.psnr_db
+            ));
+        }
+        s.push_str("\ndepth codec      bytes/frame  encode ms  decode ms  ×raw    ×png   lossless\n");
+        for (name, r) in &self.depth {
+            s.push_str(&format!(
+                "{name:<16} {:>11.0} {:>10.2} {:>10.2} {:>6.1} {:>7.2}   {}\n",
+                r.bytes_per_frame, r.encode_ms, r.decode_ms, r.ratio_vs_raw, r.ratio_vs_png, r.lossless
+            ));
+        }
+        s
+    }
+}
+
+fn ms(d: std::time::Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        (v[m - 1] + v[m]) / 2.0
+    }
+}

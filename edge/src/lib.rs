@@ -1,0 +1,27 @@
+//! semlink edge agent.
+//!
+//! Data path: [`capture`] (RGB-D sources, recording) → [`encode`] (colour and
+//! depth codecs into wire frames) → [`queue`] (bounded send queue) → [`uplink`]
+//! (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
+//! join them; [`bench`] measures the codecs.
+
+pub mod bench;
+pub mod capture;
+pub mod encode;
+pub mod error;
+pub mod pipeline;
+pub mod queue;
+pub mod summary;
+pub mod uplink;
+
+pub use error::{EdgeError, EdgeResult};
+
+pub mod prelude {
+    pub use crate::capture::{DumpSource, Pace, RgbdSource};
+    pub use crate::encode::{ColorChoice, FrameEncoder};
+    pub use crate::error::{EdgeError, EdgeResult};
+    pub use crate::pipeline::{stream, StreamConfig};
+    pub use crate::queue::{OverflowPolicy, SendQueue};
+    pub use crate::summary::StreamSummary;
+    pub use crate::uplink::UplinkConfig;
+}

@@ -1,0 +1,193 @@
+//! The gRPC uplink: one bidirectional stream per session, a window of frames in
+//! flight, per-frame acks, and reconnect with exponential backoff. Frames not
+//! acknowledged when a session breaks go back to the queue and are re-sent.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use semlink_proto::pb::{self, downlink_message, uplink_message, uplink_client::UplinkClient};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::metadata::MetadataValue;
+use tonic::transport::{Channel, Endpoint};
+use tonic::Code;
+
+use crate::queue::SendQueue;
+use crate::{EdgeError, EdgeResult};
+
+#[derive(Debug, Clone)]
+pub struct UplinkConfig {
+    pub url: String,
+    pub token: String,
+    pub hello: pb::SessionHello,
+    /// Frames sent but not yet acknowledged, at most.
+    pub window: usize,
+    /// Consecutive failed connection attempts before giving up.
+    pub max_retries: u32,
+    pub backoff_initial: Duration,
+    pub backoff_max: Duration,
+}
+
+#[derive(Debug, Default)]
+pub struct UplinkStats {
+    pub sent: AtomicU64,
+    pub acked: AtomicU64,
+    pub duplicate: AtomicU64,
+    pub rejected: AtomicU64,
+    pub reconnects: AtomicU32,
+}
+
+/// Why a session ended early.
+enum SessionEnd {
+    /// Worth retrying: the link or the server went away.
+    Broken(String),
+    /// Retrying cannot help (bad token, refused codec).
+    Refused(String),
+}
+
+pub async fn run(queue: Arc<SendQueue<pb::Frame>>, cfg: UplinkConfig, stats: Arc<UplinkStats>) -> EdgeResult<()> {
+    let endpoint = Endpoint::from_shared(cfg.url.clone())
+        .map_err(|e| EdgeError::Connect { url: cfg.url.clone(), why: e.to_string() })?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true);
+    let mut failures = 0u32;
+    let mut backoff = cfg.backoff_initial;
+    let mut first = true;
+    loop {
+        let outcome = match endpoint.connect().await {
+            Ok(channel) => {
+                if !first {
+                    stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                }
+                first = false;
+                session(channel, &queue, &cfg, &stats, &mut failures).await
+            }
+            Err(e) => Err(SessionEnd::Broken(format!("connect: {e}"))),
+        };
+        match outcome {
+            Ok(()) => return Ok(()),
+            Err(SessionEnd::Refused(why)) => return Err(EdgeError::Refused(why)),
+            Err(SessionEnd::Broken(why)) => {
+                failures += 1;
+                if failures > cfg.max_retries {
+                    return Err(EdgeError::GaveUp { attempts: failures, last: why });
+                }
+                tracing::warn!(%why, retry_in_ms = backoff.as_millis() as u64, "uplink broken, reconnecting");
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(cfg.backoff_max);
+            }
+        }
+    }
+}
+
+async fn session(
+    channel: Channel,
+    queue: &SendQueue<pb::Frame>,
+    cfg: &UplinkConfig,
+    stats: &UplinkStats,
+    failures: &mut u32,
+) -> Result<(), SessionEnd> {
+    let (tx, rx) = mpsc::channel::<pb::UplinkMessage>(cfg.window.max(1));
+    let hello = pb::UplinkMessage { msg: Some(uplink_message::Msg::Hello(cfg.hello.clone())) };
+    tx.send(hello).await.map_err(|_| SessionEnd::Broken("stream closed".into()))?;
+    let mut request = tonic::Request::new(ReceiverStream::new(rx));
+    let bearer = MetadataValue::try_from(format!("Bearer {}", cfg.token))
+        .map_err(|_| SessionEnd::Refused("token contains characters not allowed in a header".into()))?;
+    request.metadata_mut().insert("authorization", bearer);
+    let mut inbound = UplinkClient::new(channel)
+        .stream(request)
+        .await
+        .map_err(status_end)?
+        .into_inner();
+    let accepted = match inbound.message().await.map_err(status_end)? {
+        Some(pb::DownlinkMessage { msg: Some(downlink_message::Msg::Accepted(a)) }) => a,
+        other => return Err(SessionEnd::Broken(format!("expected SessionAccepted, got {other:?}"))),
+    };
+    tracing::info!(session = %accepted.session_id, last_sequence = accepted.last_sequence, "session accepted");
+    *failures = 0;
+
+    let mut in_flight: BTreeMap<u64, pb::Frame> = BTreeMap::new();
+    let result = pump(queue, cfg, stats, &tx, &mut inbound, &mut in_flight, accepted.last_sequence).await;
+    if result.is_err() && !in_flight.is_empty() {
+        tracing::info!(frames = in_flight.len(), "re-queueing unacknowledged frames");
+        queue.requeue_front(std::mem::take(&mut in_flight).into_values());
+    }
+    result
+}
+
+async fn pump(
+    queue: &SendQueue<pb::Frame>,
+    cfg: &UplinkConfig,
+    stats: &UplinkStats,
+    tx: &mpsc::Sender<pb::UplinkMessage>,
+    inbound: &mut tonic::Streaming<pb::DownlinkMessage>,
+    in_flight: &mut BTreeMap<u64, pb::Frame>,
+    cloud_last_sequence: u64,
+) -> Result<(), SessionEnd> {
+    let mut source_done = false;
+    loop {
+        if source_done && in_flight.is_empty() {
+            return Ok(());
+        }
+        tokio::select! {
+            frame = queue.pop(), if !source_done && in_flight.len() < cfg.window => {
+                let Some(frame) = frame else {
+                    source_done = true;
+                    continue;
+                };
+                let seq = frame.header.as_ref().map_or(0, |h| h.sequence);
+                if seq <= cloud_last_sequence {
+                    // Arrived before the link broke; only its ack was lost.
+                    stats.acked.fetch_add(1, Ordering::Relaxed);
+                    stats.duplicate.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                let msg = pb::UplinkMessage { msg: Some(uplink_message::Msg::Frame(frame.clone())) };
+                in_flight.insert(seq, frame);
+                if tx.send(msg).await.is_err() {
+                    return Err(SessionEnd::Broken("stream closed while sending".into()));
+                }
+                stats.sent.fetch_add(1, Ordering::Relaxed);
+            }
+            msg = inbound.message() => {
+                match msg.map_err(status_end)? {
+                    Some(pb::DownlinkMessage { msg: Some(downlink_message::Msg::Ack(ack)) }) => on_ack(&ack, stats, in_flight),
+                    Some(other) => tracing::debug!(?other, "ignoring unexpected downlink message"),
+                    None => return Err(SessionEnd::Broken("cloud closed the stream".into())),
+                }
+            }
+        }
+    }
+}
+
+fn on_ack(ack: &pb::FrameAck, stats: &UplinkStats, in_flight: &mut BTreeMap<u64, pb::Frame>) {
+    if in_flight.remove(&ack.sequence).is_none() {
+        tracing::debug!(seq = ack.sequence, "ack for a frame not in flight");
+        return;
+    }
+    match pb::AckStatus::try_from(ack.status) {
+        Ok(pb::AckStatus::Ok) => {
+            stats.acked.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(pb::AckStatus::Duplicate) => {
+            stats.acked.fetch_add(1, Ordering::Relaxed);
+            stats.duplicate.fetch_add(1, Ordering::Relaxed);
+        }
+        _ => {
+            stats.rejected.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(seq = ack.sequence, detail = %ack.detail, "cloud rejected frame");
+        }
+    }
+}
+
+fn status_end(status: tonic::Status) -> SessionEnd {
+    let why = format!("{:?}: {}", status.code(), status.message());
+    match status.code() {
+        Code::Unauthenticated | Code::PermissionDenied | Code::FailedPrecondition | Code::InvalidArgument => {
+            SessionEnd::Refused(why)
+        }
+        _ => SessionEnd::Broken(why),
+    }
+}

@@ -1,0 +1,29 @@
+//! Colour codecs: what the edge turns an RGB frame into for the uplink.
+//!
+//! The learned semantic codec plugs into the same [`ColorCodec`] trait.
+
+mod jpeg;
+mod raw;
+
+pub use jpeg::{decode_jpeg, JpegCodec};
+pub use raw::RawColorCodec;
+
+use image::RgbImage;
+use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
+
+use crate::RgbdResult;
+
+/// Largest frame either end agrees to decode: guards against a payload that
+/// claims a huge size to exhaust memory.
+pub const MAX_PIXELS: u64 = 4096 * 4096;
+
+pub trait ColorCodec: Send {
+    fn id(&self) -> ColorCodecId;
+
+    /// A short name for tables and logs, e.g. `jpeg-q90`.
+    fn name(&self) -> String;
+
+    fn encode(&mut self, rgb: &RgbImage) -> RgbdResult<ColorPayload>;
+
+    fn decode(&mut self, payload: &ColorPayload) -> RgbdResult<RgbImage>;
+}
