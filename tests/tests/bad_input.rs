@@ -1,0 +1,213 @@
+//! Bad input gives a clear error and the cloud stays up for the next client:
+//! wrong token, garbage and truncated protobuf, mismatched dimensions, a dump
+//! with a missing PNG.
+
+mod common;
+
+use bytes::{Buf, BufMut};
+use common::{stream, token_file, Cloud, TOKEN};
+use prost::Message;
+use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, uplink_message};
+use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
+use tonic::Status;
+
+/// Sends arbitrary bytes as gRPC messages, to speak malformed protobuf.
+#[derive(Default, Clone)]
+struct RawCodec;
+
+impl Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> Self::Encoder {
+        RawCodec
+    }
+    fn decoder(&mut self) -> Self::Decoder {
+        RawCodec
+    }
+}
+
+impl Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = Status;
+    fn encode(&mut self, item: Vec<u8>, dst: &mut EncodeBuf<'_>) -> Result<(), Status> {
+        dst.put_slice(&item);
+        Ok(())
+    }
+}
+
+impl Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = Status;
+    fn decode(&mut self, src: &mut DecodeBuf<'_>) -> Result<Option<Vec<u8>>, Status> {
+        Ok(Some(src.copy_to_bytes(src.remaining()).to_vec()))
+    }
+}
+
+fn hello(width: u32, height: u32) -> pb::SessionHello {
+    pb::SessionHello {
+        robot_id: "probe".into(),
+        color_codec: pb::ColorCodec::Raw as i32,
+        depth_codec: pb::DepthCodec::Raw as i32,
+        width,
+        height,
+        run_id: 42,
+        ..Default::default()
+    }
+}
+
+fn authed<T>(msg: T) -> tonic::Request<T> {
+    let mut req = tonic::Request::new(msg);
+    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    req
+}
+
+/// Raw gRPC stream of the given byte messages; returns what came back: the
+/// decoded downlink messages, then the terminating status if any.
+async fn raw_stream(url: &str, messages: Vec<Vec<u8>>) -> (Vec<pb::DownlinkMessage>, Option<Status>) {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string()).unwrap().connect().await.unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static("/semlink.v1.Uplink/Stream");
+    let outbound = tokio_stream::iter(messages);
+    let mut got = Vec::new();
+    match grpc.streaming(authed(outbound), path, RawCodec).await {
+        Err(status) => (got, Some(status)),
+        Ok(resp) => {
+            let mut inbound = resp.into_inner();
+            loop {
+                match inbound.message().await {
+                    Ok(Some(bytes)) => got.push(pb::DownlinkMessage::decode(bytes.as_slice()).unwrap()),
+                    Ok(None) => return (got, None),
+                    Err(status) => return (got, Some(status)),
+                }
+            }
+        }
+    }
+}
+
+fn frame(width: u32, height: u32, sequence: u64) -> pb::Frame {
+    pb::Frame {
+        header: Some(pb::FrameHeader {
+            sequence,
+            rgb_stamp_ns: sequence * 33_000_000,
+            depth_stamp_ns: sequence * 33_000_000,
+            intrinsics: Some(pb::CameraIntrinsics::from(&semlink_proto::Intrinsics::tum_freiburg1())),
+            color_codec: pb::ColorCodec::Raw as i32,
+            width,
+            height,
+            ..Default::default()
+        }),
+        color: Some(pb::ColorPayload { codec: pb::ColorCodec::Raw as i32, data: vec![128; (3 * width * height) as usize] }),
+        depth: Some(pb::DepthPayload {
+            codec: pb::DepthCodec::Raw as i32,
+            width,
+            height,
+            data: vec![1; (2 * width * height) as usize],
+        }),
+    }
+}
+
+fn up(msg: uplink_message::Msg) -> pb::UplinkMessage {
+    pb::UplinkMessage { msg: Some(msg) }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
+    let work = tempfile::tempdir().unwrap();
+    let mut cloud = Cloud::start(work.path());
+    let url = cloud.url();
+
+    // 1. Wrong token: the edge stops at once with a clear message.
+    let wrong = work.path().join("wrong-token");
+    std::fs::write(&wrong, "not-the-token\n").unwrap();
+    let out = stream(&cloud, &common::fixture(), &wrong, 1);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("refused") && stderr.contains("bearer token"), "{stderr}");
+    cloud.assert_alive();
+
+    // 2. Garbage instead of a protobuf hello.
+    let (_, status) = raw_stream(&url, vec![vec![0xFF; 16]]).await;
+    let status = status.expect("an error status");
+    assert!(status.message().to_lowercase().contains("decode"), "{status:?}");
+    cloud.assert_alive();
+
+    // 3. A valid hello, then a truncated frame: the session ends with a malformed-stream status.
+    let hello_bytes = up(uplink_message::Msg::Hello(hello(8, 6))).encode_to_vec();
+    let frame_bytes = up(uplink_message::Msg::Frame(frame(8, 6, 1))).encode_to_vec();
+    let (got, status) = raw_stream(&url, vec![hello_bytes.clone(), frame_bytes[..frame_bytes.len() / 2].to_vec()]).await;
+    assert!(matches!(got.first().and_then(|m| m.msg.as_ref()), Some(downlink_message::Msg::Accepted(_))), "{got:?}");
+    let status = status.expect("an error status");
+    assert!(status.message().contains("malformed"), "{status:?}");
+    cloud.assert_alive();
+
+    // 4. Mismatched dimensions: the frame is rejected with a reason, the session goes on.
+    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
+    let msgs = vec![
+        up(uplink_message::Msg::Hello(pb::SessionHello { run_id: 43, ..hello(8, 6) })),
+        up(uplink_message::Msg::Frame(frame(4, 3, 1))),
+        up(uplink_message::Msg::Frame(frame(8, 6, 2))),
+    ];
+    let mut inbound = UplinkClient::new(channel).stream(authed(tokio_stream::iter(msgs))).await.unwrap().into_inner();
+    let mut acks = Vec::new();
+    while let Some(m) = inbound.message().await.unwrap() {
+        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
+            acks.push(a);
+        }
+    }
+    assert_eq!(acks.len(), 2, "{acks:?}");
+    assert_eq!(acks[0].status, pb::AckStatus::Rejected as i32);
+    assert!(acks[0].detail.contains("4x3") && acks[0].detail.contains("8x6"), "{}", acks[0].detail);
+    assert_eq!(acks[1].status, pb::AckStatus::Ok as i32, "{:?}", acks[1]);
+    cloud.assert_alive();
+
+    // 5. An unknown model is refused before any frame.
+    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
+    let learned = pb::SessionHello {
+        color_codec: pb::ColorCodec::LearnedVq as i32,
+        model_id: "vq-k512".into(),
+        model_sha256: vec![0xAB; 32],
+        ..hello(8, 6)
+    };
+    let err = UplinkClient::new(channel)
+        .stream(authed(tokio_stream::iter(vec![up(uplink_message::Msg::Hello(learned))])))
+        .await
+        .expect_err("refused");
+    assert_eq!(err.code(), tonic::Code::FailedPrecondition);
+    assert!(err.message().contains("vq-k512") && err.message().contains("abab"), "{err:?}");
+    cloud.assert_alive();
+
+    // 6. A dump with a missing PNG: the edge names the file and sends nothing.
+    let broken = work.path().join("broken-dump");
+    copy_dir(&common::fixture(), &broken);
+    let victim = std::fs::read_dir(broken.join("rgb")).unwrap().next().unwrap().unwrap().path();
+    std::fs::remove_file(&victim).unwrap();
+    let out = stream(&cloud, &broken, &token_file(work.path()), 2);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains(victim.file_name().unwrap().to_str().unwrap()) && stderr.contains("missing"), "{stderr}");
+
+    // After all that, a good client still streams everything.
+    let out = stream(&cloud, &common::fixture(), &token_file(work.path()), 3);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["frames_acked"], 5);
+    let metrics = cloud.http_get("/metrics").unwrap();
+    assert!(metrics.contains("semlink_sessions_total{outcome=\"refused\"}"), "{metrics}");
+    assert!(metrics.contains("semlink_frames_total{outcome=\"rejected\"} 1"), "{metrics}");
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}

@@ -1,0 +1,131 @@
+//! Shared helpers: find the built binaries and data, run a cloud process.
+#![allow(dead_code)]
+
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+pub const TOKEN: &str = "e2e-test-token";
+
+/// `target/<profile>/NAME`, built by `cargo build --bins` (the test command does it).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test exe path");
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} not built: run `cargo build --workspace --bins` before `cargo test` (scripts/test does both)",
+        path.display()
+    );
+    path
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+pub fn fixture() -> PathBuf {
+    repo_root().join("tests/fixtures/tum_fr1_rpy_5")
+}
+
+/// `../shared/data/NAME` beside the repository, or `None` with a message.
+pub fn shared_data(name: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os("SEMLINK_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("../shared/data"))
+        .join(name);
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("SKIPPED: {} not found (set SEMLINK_DATA or put the shared data beside the repo)", dir.display());
+        None
+    }
+}
+
+pub fn token_file(dir: &Path) -> PathBuf {
+    let p = dir.join("token");
+    std::fs::write(&p, format!("{TOKEN}\n")).expect("write token");
+    p
+}
+
+pub struct Cloud {
+    child: Child,
+    pub addr: String,
+    pub out: PathBuf,
+}
+
+impl Cloud {
+    pub fn start(work: &Path) -> Self {
+        let port = TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("free port").port();
+        let addr = format!("127.0.0.1:{port}");
+        let out = work.join("cloud-out");
+        let child = Command::new(bin("semlink-cloud"))
+            .args(["serve", "--listen", &addr, "--out"])
+            .arg(&out)
+            .arg("--token-file")
+            .arg(token_file(work))
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start semlink-cloud");
+        let cloud = Self { child, addr, out };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while cloud.http_get("/healthz").is_none() {
+            assert!(Instant::now() < deadline, "semlink-cloud did not come up");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        cloud
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Body of a plain HTTP/1.1 GET, `None` if the server is not answering.
+    pub fn http_get(&self, path: &str) -> Option<String> {
+        let mut s = TcpStream::connect(&self.addr).ok()?;
+        s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+        write!(s, "GET {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", self.addr).ok()?;
+        let mut text = String::new();
+        s.read_to_string(&mut text).ok()?;
+        let (head, body) = text.split_once("\r\n\r\n")?;
+        head.starts_with("HTTP/1.1 200").then(|| body.to_string())
+    }
+
+    pub fn assert_alive(&mut self) {
+        assert!(self.child.try_wait().expect("try_wait").is_none(), "semlink-cloud exited");
+        assert_eq!(self.http_get("/healthz").as_deref(), Some("ok\n"));
+    }
+}
+
+impl Drop for Cloud {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn edge(args: &[&str]) -> Output {
+    Command::new(bin("semlink-edge")).args(args).output().expect("run semlink-edge")
+}
+
+pub fn stream(cloud: &Cloud, dump: &Path, token: &Path, run_id: u64) -> Output {
+    edge(&[
+        "stream",
+        "--dump",
+        dump.to_str().unwrap(),
+        "--cloud",
+        &cloud.url(),
+        "--token-file",
+        token.to_str().unwrap(),
+        "--codec",
+        "jpeg",
+        "--pace",
+        "fast",
+        "--run-id",
+        &run_id.to_string(),
+        "--json",
+    ])
+}

@@ -1,0 +1,84 @@
+//! Edge and cloud as two processes on loopback, streaming a recorded dump:
+//! every associated frame arrives, depth is bit-identical, the cloud's dump
+//! re-reads with the same association, and the JPEG PSNR of each frame is reported.
+
+mod common;
+
+use std::path::Path;
+
+use common::{stream, token_file, Cloud};
+use semlink_rgbd::quality::psnr_db;
+use semlink_rgbd::tum::TumDump;
+
+fn stream_and_verify(dump_dir: &Path, min_frames: usize) {
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start(work.path());
+    let source = TumDump::open(dump_dir).unwrap();
+    assert!(source.len() >= min_frames, "{} associated frames", source.len());
+
+    let out = stream(&cloud, dump_dir, &token_file(work.path()), 1);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "edge failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert_eq!(summary["frames_acked"], source.len() as u64, "{summary}");
+    assert_eq!(summary["frames_dropped"], 0);
+    assert_eq!(summary["frames_rejected"], 0);
+
+    let received = TumDump::open(cloud.out.join("robot/run-1")).expect("cloud dump re-reads");
+    assert_eq!(received.len(), source.len(), "every associated frame arrived");
+    assert_eq!(received.associated_stamps(), source.associated_stamps(), "same association");
+    assert_eq!(received.intrinsics(), source.intrinsics());
+
+    let mut psnrs = Vec::new();
+    for i in 0..source.len() {
+        let (a, b) = (source.load(i).unwrap(), received.load(i).unwrap());
+        assert!(a.depth == b.depth, "frame {i}: depth not bit-identical");
+        let p = psnr_db(&a.rgb, &b.rgb).unwrap();
+        println!("frame {i:3} rgb {} JPEG PSNR {p:.2} dB", a.rgb_stamp_ns);
+        psnrs.push(p);
+    }
+    let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
+    let min = psnrs.iter().copied().fold(f64::INFINITY, f64::min);
+    println!("JPEG PSNR over {} frames: mean {mean:.2} dB, min {min:.2} dB", psnrs.len());
+    assert!(min > 28.0, "JPEG q90 should stay above 28 dB, got {min:.2}");
+
+    let sessions = cloud.http_get("/sessions").unwrap();
+    assert!(sessions.contains("\"frames_ok\":"), "{sessions}");
+    let metrics = cloud.http_get("/metrics").unwrap();
+    assert!(metrics.contains(&format!("semlink_frames_total{{outcome=\"ok\"}} {}", source.len())), "{metrics}");
+}
+
+#[test]
+fn fixture_dump_streams_end_to_end() {
+    stream_and_verify(&common::fixture(), 5);
+}
+
+#[test]
+fn tum_fr1_rpy_head_streams_end_to_end() {
+    let Some(dir) = common::shared_data("tum_fr1_rpy_head") else { return };
+    stream_and_verify(&dir, 100);
+}
+
+#[test]
+fn bench_json_has_the_documented_keys() {
+    let out = common::edge(&["bench", "--dump", common::fixture().to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["frames"], 5);
+    let color = v["color"].as_object().unwrap();
+    assert!(color.contains_key("jpeg-q90"), "{v}");
+    for row in color.values() {
+        for key in ["bytes_per_frame", "encode_ms", "psnr_db"] {
+            assert!(row[key].as_f64().is_some(), "{key} in {row}");
+        }
+    }
+    let depth = v["depth"].as_object().unwrap();
+    for name in ["raw", "png", "rvl+zstd1", "palette-rc"] {
+        let row = &depth[name];
+        assert_eq!(row["lossless"], true, "{name}: {row}");
+        for key in ["bytes_per_frame", "encode_ms", "ratio_vs_raw"] {
+            assert!(row[key].as_f64().is_some(), "{key} in {row}");
+        }
+    }
+    assert!(depth["palette-rc"]["bytes_per_frame"].as_f64() < depth["png"]["bytes_per_frame"].as_f64());
+}
