@@ -32,7 +32,11 @@ impl FrameAligner {
     }
 
     /// Takes whatever halves arrived and returns the pairs completed by them.
-    pub fn process(&mut self, rgb: Option<(u64, RgbImage)>, depth: Option<(u64, DepthImage)>) -> Vec<RgbdFrame> {
+    pub fn process(
+        &mut self,
+        rgb: Option<(u64, RgbImage)>,
+        depth: Option<(u64, DepthImage)>,
+    ) -> Vec<RgbdFrame> {
         let mut out = Vec::new();
         if let Some(r) = rgb {
             self.rgb.push_back(r);
@@ -52,8 +56,15 @@ impl FrameAligner {
                 }
             }
             let Some((_, i, j)) = best else { break };
-            if let (Some((rgb_stamp_ns, rgb)), Some((depth_stamp_ns, depth))) = (self.rgb.remove(i), self.depth.remove(j)) {
-                out.push(RgbdFrame { rgb_stamp_ns, depth_stamp_ns, rgb, depth });
+            if let (Some((rgb_stamp_ns, rgb)), Some((depth_stamp_ns, depth))) =
+                (self.rgb.remove(i), self.depth.remove(j))
+            {
+                out.push(RgbdFrame {
+                    rgb_stamp_ns,
+                    depth_stamp_ns,
+                    rgb,
+                    depth,
+                });
             }
         }
         self.evict();
@@ -71,7 +82,13 @@ impl FrameAligner {
     }
 
     fn evict(&mut self) {
-        let newest = self.rgb.iter().map(|r| r.0).chain(self.depth.iter().map(|d| d.0)).max().unwrap_or(0);
+        let newest = self
+            .rgb
+            .iter()
+            .map(|r| r.0)
+            .chain(self.depth.iter().map(|d| d.0))
+            .max()
+            .unwrap_or(0);
         let horizon = newest.saturating_sub(2 * self.max_diff_ns);
         let before = self.rgb.len() + self.depth.len();
         self.rgb.retain(|r| r.0 >= horizon);

@@ -26,9 +26,15 @@ pub fn router(state: ApiState) -> Router {
 }
 
 async fn metrics(State(state): State<ApiState>) -> impl IntoResponse {
-    state.metrics.sessions_active.set(state.sessions.active() as i64);
+    state
+        .metrics
+        .sessions_active
+        .set(state.sessions.active() as i64);
     (
-        [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
         state.metrics.render(),
     )
 }
@@ -45,13 +51,21 @@ mod tests {
     use tower::ServiceExt;
 
     fn state() -> ApiState {
-        ApiState { sessions: Arc::new(SessionRegistry::default()), metrics: Arc::new(Metrics::new()) }
+        ApiState {
+            sessions: Arc::new(SessionRegistry::default()),
+            metrics: Arc::new(Metrics::new()),
+        }
     }
 
     async fn get_body(path: &str) -> (StatusCode, String) {
-        let res = router(state()).oneshot(Request::get(path).body(Body::empty()).unwrap()).await.unwrap();
+        let res = router(state())
+            .oneshot(Request::get(path).body(Body::empty()).unwrap())
+            .await
+            .unwrap();
         let status = res.status();
-        let bytes = axum::body::to_bytes(res.into_body(), 1 << 20).await.unwrap();
+        let bytes = axum::body::to_bytes(res.into_body(), 1 << 20)
+            .await
+            .unwrap();
         (status, String::from_utf8(bytes.to_vec()).unwrap())
     }
 

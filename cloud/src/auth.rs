@@ -11,7 +11,9 @@ pub struct TokenAuth {
 impl TokenAuth {
     pub fn new(token: &str) -> Option<Self> {
         let token = token.trim();
-        (!token.is_empty()).then(|| Self { token: token.as_bytes().to_vec() })
+        (!token.is_empty()).then(|| Self {
+            token: token.as_bytes().to_vec(),
+        })
     }
 
     /// `authorization: Bearer <token>` from the request metadata, else the
@@ -32,7 +34,10 @@ impl TokenAuth {
         if c.len() != self.token.len() {
             return false;
         }
-        c.iter().zip(&self.token).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
+        c.iter()
+            .zip(&self.token)
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
     }
 }
 
@@ -49,7 +54,10 @@ mod tests {
         md.insert("authorization", "Bearer s3cret".parse().unwrap());
         assert!(auth.check(&md, ""));
         md.insert("authorization", "Bearer s3creT".parse().unwrap());
-        assert!(!auth.check(&md, "s3cret"), "a wrong header is not rescued by the hello");
+        assert!(
+            !auth.check(&md, "s3cret"),
+            "a wrong header is not rescued by the hello"
+        );
         assert!(TokenAuth::new("  ").is_none());
     }
 }

@@ -42,7 +42,10 @@ impl FrameDecoder {
     pub fn new(format: SessionFormat) -> CloudResult<Self> {
         let color: Box<dyn ColorCodec> = match format.color_codec {
             pb::ColorCodec::Jpeg => Box::new(JpegCodec::new(90)?),
-            pb::ColorCodec::Raw => Box::new(RawColorCodec { width: format.width, height: format.height }),
+            pb::ColorCodec::Raw => Box::new(RawColorCodec {
+                width: format.width,
+                height: format.height,
+            }),
             other => {
                 return Err(CloudError::Unsupported(format!(
                     "colour codec {} is not served by this cloud (no model loaded)",
@@ -55,7 +58,10 @@ impl FrameDecoder {
 
     pub fn process(&mut self, frame: &pb::Frame) -> CloudResult<DecodedFrame> {
         let t0 = Instant::now();
-        let header = frame.header.as_ref().ok_or(CloudError::MalformedFrame("frame without header".into()))?;
+        let header = frame
+            .header
+            .as_ref()
+            .ok_or(CloudError::MalformedFrame("frame without header".into()))?;
         let intrinsics = header.checked_intrinsics()?;
         let (w, h) = (self.format.width, self.format.height);
         if (header.width, header.height) != (w, h) {
@@ -65,7 +71,9 @@ impl FrameDecoder {
             )));
         }
         if frame.color.is_none() && frame.depth.is_none() {
-            return Err(CloudError::MalformedFrame("frame carries neither colour nor depth".into()));
+            return Err(CloudError::MalformedFrame(
+                "frame carries neither colour nor depth".into(),
+            ));
         }
         let rgb = match &frame.color {
             Some(c) => {

@@ -25,7 +25,9 @@ impl From<CloudError> for Status {
         let msg = e.to_string();
         match e {
             CloudError::Unauthenticated => Status::unauthenticated(msg),
-            CloudError::BadHello(_) | CloudError::MalformedFrame(_) | CloudError::Proto(_) => Status::invalid_argument(msg),
+            CloudError::BadHello(_) | CloudError::MalformedFrame(_) | CloudError::Proto(_) => {
+                Status::invalid_argument(msg)
+            }
             CloudError::Unsupported(_) => Status::failed_precondition(msg),
             CloudError::Rgbd(_) => Status::invalid_argument(msg),
             CloudError::Internal(_) => Status::internal(msg),

@@ -36,23 +36,43 @@ type DownlinkStream = Pin<Box<dyn Stream<Item = Result<pb::DownlinkMessage, Stat
 impl Uplink for UplinkService {
     type StreamStream = DownlinkStream;
 
-    async fn stream(&self, request: Request<Streaming<pb::UplinkMessage>>) -> Result<Response<DownlinkStream>, Status> {
-        let peer = request.remote_addr().map_or_else(|| "unknown".into(), |a| a.to_string());
+    async fn stream(
+        &self,
+        request: Request<Streaming<pb::UplinkMessage>>,
+    ) -> Result<Response<DownlinkStream>, Status> {
+        let peer = request
+            .remote_addr()
+            .map_or_else(|| "unknown".into(), |a| a.to_string());
         let metadata = request.metadata().clone();
         let mut inbound = request.into_inner();
         let hello = match tokio::time::timeout(HELLO_TIMEOUT, inbound.next()).await {
-            Ok(Some(Ok(pb::UplinkMessage { msg: Some(uplink_message::Msg::Hello(h)) }))) => h,
-            Ok(Some(Ok(_))) => return Err(self.refuse(CloudError::BadHello("the first message must be a SessionHello".into()))),
+            Ok(Some(Ok(pb::UplinkMessage {
+                msg: Some(uplink_message::Msg::Hello(h)),
+            }))) => h,
+            Ok(Some(Ok(_))) => {
+                return Err(self.refuse(CloudError::BadHello(
+                    "the first message must be a SessionHello".into(),
+                )))
+            }
             Ok(Some(Err(status))) => return Err(status),
-            Ok(None) => return Err(self.refuse(CloudError::BadHello("stream ended before the SessionHello".into()))),
-            Err(_) => return Err(self.refuse(CloudError::BadHello("no SessionHello within 10 s".into()))),
+            Ok(None) => {
+                return Err(self.refuse(CloudError::BadHello(
+                    "stream ended before the SessionHello".into(),
+                )))
+            }
+            Err(_) => {
+                return Err(self.refuse(CloudError::BadHello("no SessionHello within 10 s".into())))
+            }
         };
         if !self.auth.check(&metadata, &hello.auth_token) {
             tracing::warn!(%peer, robot = %hello.robot_id, "refusing session: bad token");
             return Err(self.refuse(CloudError::Unauthenticated));
         }
         let format = Arc::new(check_hello(&hello).map_err(|e| self.refuse(e))?);
-        let run = self.pipelines.run(&hello.robot_id, hello.run_id).map_err(Status::from)?;
+        let run = self
+            .pipelines
+            .run(&hello.robot_id, hello.run_id)
+            .map_err(Status::from)?;
         let session = self.open_session(&hello, &peer, &run);
         tracing::info!(session = %session.session_id, robot = %hello.robot_id, run = hello.run_id, %peer, "session accepted");
 
@@ -61,7 +81,9 @@ impl Uplink for UplinkService {
             session_id: session.session_id.clone(),
             last_sequence: run.last_sequence.load(Ordering::Relaxed),
         };
-        let _ = out_tx.send(Ok(downlink(downlink_message::Msg::Accepted(accepted)))).await;
+        let _ = out_tx
+            .send(Ok(downlink(downlink_message::Msg::Accepted(accepted))))
+            .await;
         let metrics = Arc::clone(&self.metrics);
         tokio::spawn(async move {
             relay(inbound, run, format, &session, out_tx).await;
@@ -116,7 +138,11 @@ async fn relay(
         let out = out.clone();
         tokio::spawn(async move {
             while let Some(ack) = ack_rx.recv().await {
-                if out.send(Ok(downlink(downlink_message::Msg::Ack(ack)))).await.is_err() {
+                if out
+                    .send(Ok(downlink(downlink_message::Msg::Ack(ack))))
+                    .await
+                    .is_err()
+                {
                     break;
                 }
             }
@@ -124,7 +150,9 @@ async fn relay(
     };
     while let Some(msg) = inbound.next().await {
         let frame = match msg {
-            Ok(pb::UplinkMessage { msg: Some(uplink_message::Msg::Frame(f)) }) => f,
+            Ok(pb::UplinkMessage {
+                msg: Some(uplink_message::Msg::Frame(f)),
+            }) => f,
             Ok(_) => {
                 let e = "a second SessionHello or an empty message in the stream";
                 session.set_error(e.into());
@@ -134,11 +162,21 @@ async fn relay(
             Err(status) => {
                 tracing::warn!(session = %session.session_id, %status, "stream broken");
                 session.set_error(status.message().to_string());
-                let _ = out.send(Err(Status::invalid_argument(format!("malformed stream: {}", status.message())))).await;
+                let _ = out
+                    .send(Err(Status::invalid_argument(format!(
+                        "malformed stream: {}",
+                        status.message()
+                    ))))
+                    .await;
                 break;
             }
         };
-        let job = Job { frame, format: Arc::clone(&format), stats: Arc::clone(&session.stats), reply: ack_tx.clone() };
+        let job = Job {
+            frame,
+            format: Arc::clone(&format),
+            stats: Arc::clone(&session.stats),
+            reply: ack_tx.clone(),
+        };
         if run.jobs.send(job).await.is_err() {
             let _ = out.send(Err(Status::internal("run worker stopped"))).await;
             break;
@@ -156,7 +194,10 @@ fn downlink(msg: downlink_message::Msg) -> pb::DownlinkMessage {
 fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
     let id_ok = !hello.robot_id.is_empty()
         && hello.robot_id.len() <= 64
-        && hello.robot_id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        && hello
+            .robot_id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
     if !id_ok {
         return Err(CloudError::BadHello(format!(
             "robot_id `{}` must be 1-64 characters of [A-Za-z0-9_-]",
@@ -165,10 +206,13 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
     }
     let (w, h) = (hello.width, hello.height);
     if w == 0 || h == 0 || u64::from(w) * u64::from(h) > MAX_PIXELS {
-        return Err(CloudError::BadHello(format!("frame size {w}x{h} out of range")));
+        return Err(CloudError::BadHello(format!(
+            "frame size {w}x{h} out of range"
+        )));
     }
-    let color_codec = pb::ColorCodec::try_from(hello.color_codec)
-        .map_err(|_| CloudError::Unsupported(format!("unknown colour codec id {}", hello.color_codec)))?;
+    let color_codec = pb::ColorCodec::try_from(hello.color_codec).map_err(|_| {
+        CloudError::Unsupported(format!("unknown colour codec id {}", hello.color_codec))
+    })?;
     match color_codec {
         pb::ColorCodec::Jpeg | pb::ColorCodec::Raw => {
             if !hello.model_id.is_empty() || !hello.model_sha256.is_empty() {
@@ -186,10 +230,18 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
                 hex(&hello.model_sha256)
             )))
         }
-        pb::ColorCodec::Unspecified => return Err(CloudError::Unsupported("colour codec not specified".into())),
+        pb::ColorCodec::Unspecified => {
+            return Err(CloudError::Unsupported("colour codec not specified".into()))
+        }
     }
-    let depth_codec = DepthCodecKind::from_wire(hello.depth_codec).map_err(|e| CloudError::Unsupported(e.to_string()))?;
-    Ok(SessionFormat { color_codec, depth_codec, width: w, height: h })
+    let depth_codec = DepthCodecKind::from_wire(hello.depth_codec)
+        .map_err(|e| CloudError::Unsupported(e.to_string()))?;
+    Ok(SessionFormat {
+        color_codec,
+        depth_codec,
+        width: w,
+        height: h,
+    })
 }
 
 fn hex(bytes: &[u8]) -> String {

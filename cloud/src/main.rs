@@ -35,11 +35,18 @@ enum Command {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Serve { listen, token_file, out, max_diff_ms } => {
+        Command::Serve {
+            listen,
+            token_file,
+            out,
+            max_diff_ms,
+        } => {
             let token = std::fs::read_to_string(&token_file)
                 .with_context(|| format!("reading token file {}", token_file.display()))?;
             if token.trim().is_empty() {
@@ -48,13 +55,31 @@ fn main() -> Result<()> {
             if !(0.0..=1000.0).contains(&max_diff_ms) {
                 bail!("--max-diff-ms must be within 0..1000");
             }
-            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
             runtime.block_on(async {
                 let shutdown = async {
-                    let _ = tokio::signal::ctrl_c().await;
+                    // systemd stops with SIGTERM, a terminal with Ctrl-C.
+                    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                        Ok(mut term) => {
+                            tokio::select! {
+                                _ = tokio::signal::ctrl_c() => {}
+                                _ = term.recv() => {}
+                            }
+                        }
+                        Err(_) => {
+                            let _ = tokio::signal::ctrl_c().await;
+                        }
+                    }
                     tracing::info!("shutting down");
                 };
-                let cfg = ServerConfig { listen, token, out, max_diff_ns: (max_diff_ms * 1e6) as u64 };
+                let cfg = ServerConfig {
+                    listen,
+                    token,
+                    out,
+                    max_diff_ns: (max_diff_ms * 1e6) as u64,
+                };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")
             })
         }

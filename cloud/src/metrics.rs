@@ -36,26 +36,69 @@ impl Metrics {
         let unpaired = Counter::default();
         let sessions_active = Gauge::default();
         let sessions = Family::<Labels, Counter>::default();
-        registry.register("frames", "Frames received, by outcome (ok, duplicate, rejected)", frames.clone());
-        registry.register("bytes", "Payload bytes received, by kind (color, depth)", bytes.clone());
-        registry.register("decode_seconds", "Time to decode one frame", decode_seconds.clone());
-        registry.register("edge_dropped_frames", "Frames the edges dropped from full send queues", edge_dropped.clone());
-        registry.register("unpaired_frames", "Colour or depth halves that found no partner", unpaired.clone());
-        registry.register("sessions_active", "Sessions streaming now", sessions_active.clone());
-        registry.register("sessions", "Sessions opened, by outcome (accepted, refused)", sessions.clone());
-        Self { registry, frames, bytes, decode_seconds, edge_dropped, unpaired, sessions_active, sessions }
+        registry.register(
+            "frames",
+            "Frames received, by outcome (ok, duplicate, rejected)",
+            frames.clone(),
+        );
+        registry.register(
+            "bytes",
+            "Payload bytes received, by kind (color, depth)",
+            bytes.clone(),
+        );
+        registry.register(
+            "decode_seconds",
+            "Time to decode one frame",
+            decode_seconds.clone(),
+        );
+        registry.register(
+            "edge_dropped_frames",
+            "Frames the edges dropped from full send queues",
+            edge_dropped.clone(),
+        );
+        registry.register(
+            "unpaired_frames",
+            "Colour or depth halves that found no partner",
+            unpaired.clone(),
+        );
+        registry.register(
+            "sessions_active",
+            "Sessions streaming now",
+            sessions_active.clone(),
+        );
+        registry.register(
+            "sessions",
+            "Sessions opened, by outcome (accepted, refused)",
+            sessions.clone(),
+        );
+        Self {
+            registry,
+            frames,
+            bytes,
+            decode_seconds,
+            edge_dropped,
+            unpaired,
+            sessions_active,
+            sessions,
+        }
     }
 
     pub fn frame(&self, outcome: &str) {
-        self.frames.get_or_create(&vec![("outcome".into(), outcome.into())]).inc();
+        self.frames
+            .get_or_create(&vec![("outcome".into(), outcome.into())])
+            .inc();
     }
 
     pub fn add_bytes(&self, kind: &str, n: u64) {
-        self.bytes.get_or_create(&vec![("kind".into(), kind.into())]).inc_by(n);
+        self.bytes
+            .get_or_create(&vec![("kind".into(), kind.into())])
+            .inc_by(n);
     }
 
     pub fn session(&self, outcome: &str) {
-        self.sessions.get_or_create(&vec![("outcome".into(), outcome.into())]).inc();
+        self.sessions
+            .get_or_create(&vec![("outcome".into(), outcome.into())])
+            .inc();
     }
 
     pub fn render(&self) -> String {

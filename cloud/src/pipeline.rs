@@ -43,7 +43,12 @@ pub struct Pipelines {
 
 impl Pipelines {
     pub fn new(out: PathBuf, max_diff_ns: u64, metrics: Arc<Metrics>) -> Self {
-        Self { out, max_diff_ns, metrics, runs: Mutex::new(HashMap::new()) }
+        Self {
+            out,
+            max_diff_ns,
+            metrics,
+            runs: Mutex::new(HashMap::new()),
+        }
     }
 
     /// The worker of this edge run, started on first use; a reconnecting
@@ -58,7 +63,11 @@ impl Pipelines {
         let (tx, rx) = mpsc::channel(16);
         let last_sequence = Arc::new(AtomicU64::new(0));
         let recorder = DumpRecorder::new(&self.out, robot_id, run_id);
-        let handle = RunHandle { jobs: tx, last_sequence: Arc::clone(&last_sequence), dump_dir: recorder.dir().to_path_buf() };
+        let handle = RunHandle {
+            jobs: tx,
+            last_sequence: Arc::clone(&last_sequence),
+            dump_dir: recorder.dir().to_path_buf(),
+        };
         let worker = RunWorker {
             decoder: None,
             aligner: FrameAligner::new(self.max_diff_ns),
@@ -96,7 +105,12 @@ impl RunWorker {
 
     fn process(&mut self, job: &Job) -> pb::FrameAck {
         let sequence = job.frame.header.as_ref().map_or(0, |h| h.sequence);
-        let mut ack = pb::FrameAck { sequence, status: pb::AckStatus::Ok as i32, detail: String::new(), decode_us: 0 };
+        let mut ack = pb::FrameAck {
+            sequence,
+            status: pb::AckStatus::Ok as i32,
+            detail: String::new(),
+            decode_us: 0,
+        };
         if sequence <= self.last_sequence.load(Ordering::Relaxed) {
             ack.status = pb::AckStatus::Duplicate as i32;
             job.stats.frames_duplicate.fetch_add(1, Ordering::Relaxed);
@@ -124,21 +138,41 @@ impl RunWorker {
     fn decode_align_record(&mut self, job: &Job) -> CloudResult<u32> {
         let decoder = match &mut self.decoder {
             Some((format, decoder)) if Arc::ptr_eq(format, &job.format) => decoder,
-            slot => &mut slot.insert((Arc::clone(&job.format), FrameDecoder::new((*job.format).clone())?)).1,
+            slot => {
+                &mut slot
+                    .insert((
+                        Arc::clone(&job.format),
+                        FrameDecoder::new((*job.format).clone())?,
+                    ))
+                    .1
+            }
         };
         let decoded = decoder.process(&job.frame)?;
-        self.metrics.decode_seconds.observe(f64::from(decoded.decode_us) * 1e-6);
+        self.metrics
+            .decode_seconds
+            .observe(f64::from(decoded.decode_us) * 1e-6);
         self.metrics.add_bytes("color", decoded.color_bytes as u64);
         self.metrics.add_bytes("depth", decoded.depth_bytes as u64);
-        job.stats.color_bytes.fetch_add(decoded.color_bytes as u64, Ordering::Relaxed);
-        job.stats.depth_bytes.fetch_add(decoded.depth_bytes as u64, Ordering::Relaxed);
-        let before = job.stats.edge_dropped_total.swap(decoded.edge_dropped_total, Ordering::Relaxed);
-        self.metrics.edge_dropped.inc_by(decoded.edge_dropped_total.saturating_sub(before));
+        job.stats
+            .color_bytes
+            .fetch_add(decoded.color_bytes as u64, Ordering::Relaxed);
+        job.stats
+            .depth_bytes
+            .fetch_add(decoded.depth_bytes as u64, Ordering::Relaxed);
+        let before = job
+            .stats
+            .edge_dropped_total
+            .swap(decoded.edge_dropped_total, Ordering::Relaxed);
+        self.metrics
+            .edge_dropped
+            .inc_by(decoded.edge_dropped_total.saturating_sub(before));
         let unpaired_before = self.aligner.unpaired();
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
         }
-        self.metrics.unpaired.inc_by(self.aligner.unpaired() - unpaired_before);
+        self.metrics
+            .unpaired
+            .inc_by(self.aligner.unpaired() - unpaired_before);
         Ok(decoded.decode_us)
     }
 }

@@ -24,22 +24,43 @@ pub struct ServerConfig {
 }
 
 /// Serves until `shutdown` resolves, then finishes open streams.
-pub async fn serve(cfg: ServerConfig, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> CloudResult<()> {
-    let auth = TokenAuth::new(&cfg.token).ok_or_else(|| CloudError::Internal("the token is empty".into()))?;
-    std::fs::create_dir_all(&cfg.out).map_err(|e| CloudError::Internal(format!("{}: {e}", cfg.out.display())))?;
+pub async fn serve(
+    cfg: ServerConfig,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> CloudResult<()> {
+    let auth = TokenAuth::new(&cfg.token)
+        .ok_or_else(|| CloudError::Internal("the token is empty".into()))?;
+    std::fs::create_dir_all(&cfg.out)
+        .map_err(|e| CloudError::Internal(format!("{}: {e}", cfg.out.display())))?;
     let metrics = Arc::new(Metrics::new());
     let sessions = Arc::new(SessionRegistry::default());
-    let pipelines = Arc::new(Pipelines::new(cfg.out.clone(), cfg.max_diff_ns, Arc::clone(&metrics)));
-    let uplink = UplinkService { auth, pipelines, sessions: Arc::clone(&sessions), metrics: Arc::clone(&metrics) };
-    let grpc = tonic::service::Routes::new(UplinkServer::new(uplink).max_decoding_message_size(64 << 20)).into_axum_router();
+    let pipelines = Arc::new(Pipelines::new(
+        cfg.out.clone(),
+        cfg.max_diff_ns,
+        Arc::clone(&metrics),
+    ));
+    let uplink = UplinkService {
+        auth,
+        pipelines,
+        sessions: Arc::clone(&sessions),
+        metrics: Arc::clone(&metrics),
+    };
+    let grpc =
+        tonic::service::Routes::new(UplinkServer::new(uplink).max_decoding_message_size(64 << 20))
+            .into_axum_router();
     let app = api::router(ApiState { sessions, metrics }).merge(grpc);
     let listener = TcpListener::bind(cfg.listen)
         .await
         .map_err(|e| CloudError::Internal(format!("cannot listen on {}: {e}", cfg.listen)))?;
-    let local = listener.local_addr().map_err(|e| CloudError::Internal(e.to_string()))?;
+    let local = listener
+        .local_addr()
+        .map_err(|e| CloudError::Internal(e.to_string()))?;
     tracing::info!(%local, out = %cfg.out.display(), "semlink-cloud serving gRPC and HTTP");
-    axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
-        .with_graceful_shutdown(shutdown)
-        .await
-        .map_err(|e| CloudError::Internal(e.to_string()))
+    axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await
+    .map_err(|e| CloudError::Internal(e.to_string()))
 }

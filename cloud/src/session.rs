@@ -63,7 +63,10 @@ impl SessionRegistry {
     }
 
     pub fn active(&self) -> usize {
-        self.lock().values().filter(|s| s.stats.active.load(Ordering::Relaxed)).count()
+        self.lock()
+            .values()
+            .filter(|s| s.stats.active.load(Ordering::Relaxed))
+            .count()
     }
 
     pub fn views(&self) -> Vec<SessionView> {
@@ -96,7 +99,11 @@ impl Session {
             depth_bytes: s.depth_bytes.load(Ordering::Relaxed),
             edge_dropped_total: s.edge_dropped_total.load(Ordering::Relaxed),
             dump_dir: self.dump_dir.clone(),
-            last_error: self.last_error.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+            last_error: self
+                .last_error
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone(),
         }
     }
 }

@@ -15,7 +15,7 @@ use semlink_rgbd::RgbdError;
 
 use crate::EdgeResult;
 
-pub const JPEG_QUALITIES: [u8; 5] = [50, 75, 85, 90, 95];
+pub const JPEG_QUALITIES: [u8; 7] = [10, 25, 50, 75, 85, 90, 95];
 
 #[derive(Debug, Serialize)]
 pub struct ColorRow {
@@ -69,7 +69,10 @@ impl DepthMethod {
         }
     }
 
-    fn round_trip(self, depth: &semlink_rgbd::frame::DepthImage) -> EdgeResult<(usize, f64, f64, bool)> {
+    fn round_trip(
+        self,
+        depth: &semlink_rgbd::frame::DepthImage,
+    ) -> EdgeResult<(usize, f64, f64, bool)> {
         let t0 = Instant::now();
         match self {
             Self::Wire(kind) => {
@@ -80,10 +83,16 @@ impl DepthMethod {
                 Ok((payload.data.len(), ms(t1 - t0), ms(t2 - t1), back == *depth))
             }
             Self::Zstd(level) => {
-                let raw: Vec<u8> = depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect();
-                let z = zstd::bulk::compress(&raw, level).map_err(|e| RgbdError::Unsupported(e.to_string()))?;
+                let raw: Vec<u8> = depth
+                    .as_raw()
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect();
+                let z = zstd::bulk::compress(&raw, level)
+                    .map_err(|e| RgbdError::Unsupported(e.to_string()))?;
                 let t1 = Instant::now();
-                let back = zstd::bulk::decompress(&z, raw.len()).map_err(|e| RgbdError::Unsupported(e.to_string()))?;
+                let back = zstd::bulk::decompress(&z, raw.len())
+                    .map_err(|e| RgbdError::Unsupported(e.to_string()))?;
                 let t2 = Instant::now();
                 Ok((z.len(), ms(t1 - t0), ms(t2 - t1), back == raw))
             }
@@ -93,7 +102,10 @@ impl DepthMethod {
 
 pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeResult<BenchReport> {
     let n = max_frames.unwrap_or(usize::MAX).min(dump.len());
-    let mut jpegs: Vec<JpegCodec> = JPEG_QUALITIES.iter().map(|&q| JpegCodec::new(q)).collect::<Result<_, _>>()?;
+    let mut jpegs: Vec<JpegCodec> = JPEG_QUALITIES
+        .iter()
+        .map(|&q| JpegCodec::new(q))
+        .collect::<Result<_, _>>()?;
     let depth_methods = [
         DepthMethod::Wire(DepthCodecKind::Raw),
         DepthMethod::Wire(DepthCodecKind::Png),
@@ -103,8 +115,18 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
         DepthMethod::Wire(DepthCodecKind::PaletteRc),
     ];
     let mut color: Vec<Samples> = jpegs.iter().map(|_| Samples::default()).collect();
-    let mut depth: Vec<Samples> = depth_methods.iter().map(|_| Samples { lossless: true, ..Samples::default() }).collect();
-    let bar = if progress { ProgressBar::new(n as u64) } else { ProgressBar::hidden() };
+    let mut depth: Vec<Samples> = depth_methods
+        .iter()
+        .map(|_| Samples {
+            lossless: true,
+            ..Samples::default()
+        })
+        .collect();
+    let bar = if progress {
+        ProgressBar::new(n as u64)
+    } else {
+        ProgressBar::hidden()
+    };
     let (mut width, mut height) = (0, 0);
     for i in 0..n {
         let frame = dump.load(i)?;
@@ -181,11 +203,18 @@ impl BenchReport {
                 r.bytes_per_frame, r.encode_ms, r.decode_ms, r.psnr_db
             ));
         }
-        s.push_str("\ndepth codec      bytes/frame  encode ms  decode ms  ×raw    ×png   lossless\n");
+        s.push_str(
+            "\ndepth codec      bytes/frame  encode ms  decode ms  ×raw    ×png   lossless\n",
+        );
         for (name, r) in &self.depth {
             s.push_str(&format!(
                 "{name:<16} {:>11.0} {:>10.2} {:>10.2} {:>6.1} {:>7.2}   {}\n",
-                r.bytes_per_frame, r.encode_ms, r.decode_ms, r.ratio_vs_raw, r.ratio_vs_png, r.lossless
+                r.bytes_per_frame,
+                r.encode_ms,
+                r.decode_ms,
+                r.ratio_vs_raw,
+                r.ratio_vs_png,
+                r.lossless
             ));
         }
         s

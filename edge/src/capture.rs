@@ -80,7 +80,9 @@ impl RgbdSource for DumpSource {
         let frame = self.dump.load(self.next)?;
         self.next += 1;
         if self.pace == Pace::Recorded {
-            let (start, first_ns) = *self.clock.get_or_insert((Instant::now(), frame.rgb_stamp_ns));
+            let (start, first_ns) = *self
+                .clock
+                .get_or_insert((Instant::now(), frame.rgb_stamp_ns));
             let due = start + Duration::from_nanos(frame.rgb_stamp_ns.saturating_sub(first_ns));
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
@@ -93,7 +95,11 @@ impl RgbdSource for DumpSource {
 /// Records any source to a TUM-layout dump (lossless PNGs). Returns the frame count.
 pub fn record(source: &mut dyn RgbdSource, out: &Path) -> EdgeResult<usize> {
     let k = source.intrinsics();
-    let mut writer = TumDumpWriter::create(out, k.as_ref(), &format!("semlink-edge record: {}", source.describe()))?;
+    let mut writer = TumDumpWriter::create(
+        out,
+        k.as_ref(),
+        &format!("semlink-edge record: {}", source.describe()),
+    )?;
     while let Some(frame) = source.next_frame()? {
         writer.write(&frame)?;
     }

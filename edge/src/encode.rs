@@ -16,7 +16,12 @@ pub enum ColorChoice {
     Raw,
 }
 
-pub fn make_color_codec(choice: ColorChoice, jpeg_quality: u8, width: u32, height: u32) -> EdgeResult<Box<dyn ColorCodec>> {
+pub fn make_color_codec(
+    choice: ColorChoice,
+    jpeg_quality: u8,
+    width: u32,
+    height: u32,
+) -> EdgeResult<Box<dyn ColorCodec>> {
     Ok(match choice {
         ColorChoice::Jpeg => Box::new(JpegCodec::new(jpeg_quality)?),
         ColorChoice::Raw => Box::new(RawColorCodec { width, height }),
@@ -39,7 +44,12 @@ pub struct FrameEncoder {
 }
 
 impl FrameEncoder {
-    pub fn new(color: Box<dyn ColorCodec>, depth: DepthCodecKind, intrinsics: Intrinsics, snr_db: f32) -> Self {
+    pub fn new(
+        color: Box<dyn ColorCodec>,
+        depth: DepthCodecKind,
+        intrinsics: Intrinsics,
+        snr_db: f32,
+    ) -> Self {
         Self {
             color,
             depth,

@@ -87,13 +87,16 @@ struct StreamArgs {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
         Command::Stream(args) => stream(args),
         Command::Bench { dump, frames, json } => {
-            let dump = TumDump::open(&dump).with_context(|| format!("opening dump {}", dump.display()))?;
+            let dump =
+                TumDump::open(&dump).with_context(|| format!("opening dump {}", dump.display()))?;
             let report = semlink_edge::bench::run(&dump, frames, !json)?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);
@@ -103,8 +106,10 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Record { dump, out } => {
-            let mut source = DumpSource::open(&dump, semlink_rgbd::tum::DEFAULT_MAX_DIFF_NS, Pace::Fast)?;
-            let n = capture::record(&mut source, &out).with_context(|| format!("recording to {}", out.display()))?;
+            let mut source =
+                DumpSource::open(&dump, semlink_rgbd::tum::DEFAULT_MAX_DIFF_NS, Pace::Fast)?;
+            let n = capture::record(&mut source, &out)
+                .with_context(|| format!("recording to {}", out.display()))?;
             eprintln!("recorded {n} frames to {}", out.display());
             Ok(())
         }
@@ -136,7 +141,10 @@ fn stream(args: StreamArgs) -> Result<()> {
     let hello = pb::SessionHello {
         robot_id: args.robot_id.clone(),
         auth_token: String::new(),
-        capabilities: vec![format!("color:{:?}", args.codec).to_lowercase(), format!("depth:{}", args.depth_codec.name())],
+        capabilities: vec![
+            format!("color:{:?}", args.codec).to_lowercase(),
+            format!("depth:{}", args.depth_codec.name()),
+        ],
         color_codec: encoder.color_codec() as i32,
         depth_codec: encoder.depth_codec().id() as i32,
         model_id: String::new(),
@@ -177,7 +185,8 @@ fn stream(args: StreamArgs) -> Result<()> {
 }
 
 fn read_token(path: &Path) -> Result<String> {
-    let token = std::fs::read_to_string(path).with_context(|| format!("reading token file {}", path.display()))?;
+    let token = std::fs::read_to_string(path)
+        .with_context(|| format!("reading token file {}", path.display()))?;
     let token = token.trim().to_string();
     if token.is_empty() {
         bail!("token file {} is empty", path.display());

@@ -32,9 +32,17 @@ struct ProducerTotals {
     depth_ms: f64,
 }
 
-pub async fn stream(mut source: Box<dyn RgbdSource>, mut encoder: FrameEncoder, cfg: StreamConfig) -> EdgeResult<StreamSummary> {
+pub async fn stream(
+    mut source: Box<dyn RgbdSource>,
+    mut encoder: FrameEncoder,
+    cfg: StreamConfig,
+) -> EdgeResult<StreamSummary> {
     let started = Instant::now();
-    let policy = if source.is_live() { OverflowPolicy::DropOldest } else { OverflowPolicy::Block };
+    let policy = if source.is_live() {
+        OverflowPolicy::DropOldest
+    } else {
+        OverflowPolicy::Block
+    };
     let queue = Arc::new(SendQueue::<pb::Frame>::new(cfg.queue_capacity, policy));
     let total = source.remaining();
     let producer = {
@@ -42,7 +50,9 @@ pub async fn stream(mut source: Box<dyn RgbdSource>, mut encoder: FrameEncoder, 
         std::thread::Builder::new()
             .name("capture-encode".into())
             .spawn(move || produce(source.as_mut(), &mut encoder, &queue))
-            .map_err(|e| crate::EdgeError::Config(format!("cannot start the capture thread: {e}")))?
+            .map_err(|e| {
+                crate::EdgeError::Config(format!("cannot start the capture thread: {e}"))
+            })?
     };
     let stats = Arc::new(UplinkStats::default());
     let progress = progress_bar(cfg.progress, total, Arc::clone(&stats));
@@ -78,7 +88,11 @@ pub async fn stream(mut source: Box<dyn RgbdSource>, mut encoder: FrameEncoder, 
     })
 }
 
-fn produce(source: &mut dyn RgbdSource, encoder: &mut FrameEncoder, queue: &SendQueue<pb::Frame>) -> ProducerTotals {
+fn produce(
+    source: &mut dyn RgbdSource,
+    encoder: &mut FrameEncoder,
+    queue: &SendQueue<pb::Frame>,
+) -> ProducerTotals {
     let mut t = ProducerTotals::default();
     while !queue.is_closed() {
         let frame = match source.next_frame() {
@@ -114,13 +128,19 @@ fn produce(source: &mut dyn RgbdSource, encoder: &mut FrameEncoder, queue: &Send
     t
 }
 
-fn progress_bar(enabled: bool, total: Option<usize>, stats: Arc<UplinkStats>) -> Option<(ProgressBar, tokio::task::JoinHandle<()>)> {
+fn progress_bar(
+    enabled: bool,
+    total: Option<usize>,
+    stats: Arc<UplinkStats>,
+) -> Option<(ProgressBar, tokio::task::JoinHandle<()>)> {
     if !enabled {
         return None;
     }
     let bar = ProgressBar::new(total.unwrap_or(0) as u64);
-    let style = ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} frames acked, {per_sec}, eta {eta}")
-        .unwrap_or_else(|_| ProgressStyle::default_bar());
+    let style = ProgressStyle::with_template(
+        "{spinner} {msg} [{bar:30}] {pos}/{len} frames acked, {per_sec}, eta {eta}",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar());
     bar.set_style(style);
     bar.set_message("streaming");
     let b = bar.clone();

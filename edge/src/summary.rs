@@ -25,17 +25,35 @@ impl StreamSummary {
         let rows = [
             ("run id", self.run_id.to_string()),
             ("frames read", self.frames_read.to_string()),
-            ("frames skipped (bad input)", self.frames_skipped.to_string()),
+            (
+                "frames skipped (bad input)",
+                self.frames_skipped.to_string(),
+            ),
             ("frames sent", self.frames_sent.to_string()),
             ("frames acknowledged", self.frames_acked.to_string()),
             ("  of which duplicates", self.frames_duplicate.to_string()),
             ("frames rejected by cloud", self.frames_rejected.to_string()),
-            ("frames dropped (queue full)", self.frames_dropped.to_string()),
+            (
+                "frames dropped (queue full)",
+                self.frames_dropped.to_string(),
+            ),
             ("reconnects", self.reconnects.to_string()),
-            ("colour bytes/frame", format!("{:.0}", self.color_bytes_per_frame)),
-            ("depth bytes/frame", format!("{:.0}", self.depth_bytes_per_frame)),
-            ("colour encode ms/frame", format!("{:.2}", self.color_encode_ms_per_frame)),
-            ("depth encode ms/frame", format!("{:.2}", self.depth_encode_ms_per_frame)),
+            (
+                "colour bytes/frame",
+                format!("{:.0}", self.color_bytes_per_frame),
+            ),
+            (
+                "depth bytes/frame",
+                format!("{:.0}", self.depth_bytes_per_frame),
+            ),
+            (
+                "colour encode ms/frame",
+                format!("{:.2}", self.color_encode_ms_per_frame),
+            ),
+            (
+                "depth encode ms/frame",
+                format!("{:.2}", self.depth_encode_ms_per_frame),
+            ),
             ("elapsed s", format!("{:.2}", self.elapsed_s)),
         ];
         let mut s = String::from("semlink-edge stream summary\n");

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use semlink_proto::pb::{self, downlink_message, uplink_message, uplink_client::UplinkClient};
+use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, uplink_message};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
@@ -47,9 +47,16 @@ enum SessionEnd {
     Refused(String),
 }
 
-pub async fn run(queue: Arc<SendQueue<pb::Frame>>, cfg: UplinkConfig, stats: Arc<UplinkStats>) -> EdgeResult<()> {
+pub async fn run(
+    queue: Arc<SendQueue<pb::Frame>>,
+    cfg: UplinkConfig,
+    stats: Arc<UplinkStats>,
+) -> EdgeResult<()> {
     let endpoint = Endpoint::from_shared(cfg.url.clone())
-        .map_err(|e| EdgeError::Connect { url: cfg.url.clone(), why: e.to_string() })?
+        .map_err(|e| EdgeError::Connect {
+            url: cfg.url.clone(),
+            why: e.to_string(),
+        })?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true);
     let mut failures = 0u32;
@@ -72,7 +79,10 @@ pub async fn run(queue: Arc<SendQueue<pb::Frame>>, cfg: UplinkConfig, stats: Arc
             Err(SessionEnd::Broken(why)) => {
                 failures += 1;
                 if failures > cfg.max_retries {
-                    return Err(EdgeError::GaveUp { attempts: failures, last: why });
+                    return Err(EdgeError::GaveUp {
+                        attempts: failures,
+                        last: why,
+                    });
                 }
                 tracing::warn!(%why, retry_in_ms = backoff.as_millis() as u64, "uplink broken, reconnecting");
                 tokio::time::sleep(backoff).await;
@@ -90,11 +100,16 @@ async fn session(
     failures: &mut u32,
 ) -> Result<(), SessionEnd> {
     let (tx, rx) = mpsc::channel::<pb::UplinkMessage>(cfg.window.max(1));
-    let hello = pb::UplinkMessage { msg: Some(uplink_message::Msg::Hello(cfg.hello.clone())) };
-    tx.send(hello).await.map_err(|_| SessionEnd::Broken("stream closed".into()))?;
+    let hello = pb::UplinkMessage {
+        msg: Some(uplink_message::Msg::Hello(cfg.hello.clone())),
+    };
+    tx.send(hello)
+        .await
+        .map_err(|_| SessionEnd::Broken("stream closed".into()))?;
     let mut request = tonic::Request::new(ReceiverStream::new(rx));
-    let bearer = MetadataValue::try_from(format!("Bearer {}", cfg.token))
-        .map_err(|_| SessionEnd::Refused("token contains characters not allowed in a header".into()))?;
+    let bearer = MetadataValue::try_from(format!("Bearer {}", cfg.token)).map_err(|_| {
+        SessionEnd::Refused("token contains characters not allowed in a header".into())
+    })?;
     request.metadata_mut().insert("authorization", bearer);
     let mut inbound = UplinkClient::new(channel)
         .stream(request)
@@ -102,16 +117,34 @@ async fn session(
         .map_err(status_end)?
         .into_inner();
     let accepted = match inbound.message().await.map_err(status_end)? {
-        Some(pb::DownlinkMessage { msg: Some(downlink_message::Msg::Accepted(a)) }) => a,
-        other => return Err(SessionEnd::Broken(format!("expected SessionAccepted, got {other:?}"))),
+        Some(pb::DownlinkMessage {
+            msg: Some(downlink_message::Msg::Accepted(a)),
+        }) => a,
+        other => {
+            return Err(SessionEnd::Broken(format!(
+                "expected SessionAccepted, got {other:?}"
+            )))
+        }
     };
     tracing::info!(session = %accepted.session_id, last_sequence = accepted.last_sequence, "session accepted");
     *failures = 0;
 
     let mut in_flight: BTreeMap<u64, pb::Frame> = BTreeMap::new();
-    let result = pump(queue, cfg, stats, &tx, &mut inbound, &mut in_flight, accepted.last_sequence).await;
+    let result = pump(
+        queue,
+        cfg,
+        stats,
+        &tx,
+        &mut inbound,
+        &mut in_flight,
+        accepted.last_sequence,
+    )
+    .await;
     if result.is_err() && !in_flight.is_empty() {
-        tracing::info!(frames = in_flight.len(), "re-queueing unacknowledged frames");
+        tracing::info!(
+            frames = in_flight.len(),
+            "re-queueing unacknowledged frames"
+        );
         queue.requeue_front(std::mem::take(&mut in_flight).into_values());
     }
     result
@@ -185,9 +218,10 @@ fn on_ack(ack: &pb::FrameAck, stats: &UplinkStats, in_flight: &mut BTreeMap<u64,
 fn status_end(status: tonic::Status) -> SessionEnd {
     let why = format!("{:?}: {}", status.code(), status.message());
     match status.code() {
-        Code::Unauthenticated | Code::PermissionDenied | Code::FailedPrecondition | Code::InvalidArgument => {
-            SessionEnd::Refused(why)
-        }
+        Code::Unauthenticated
+        | Code::PermissionDenied
+        | Code::FailedPrecondition
+        | Code::InvalidArgument => SessionEnd::Refused(why),
         _ => SessionEnd::Broken(why),
     }
 }

@@ -69,7 +69,10 @@ impl TryFrom<&pb::CameraIntrinsics> for Intrinsics {
         if k.distortion.len() > 14 || k.distortion.iter().any(|d| !d.is_finite()) {
             return Err(ProtoError::Invalid {
                 field: "intrinsics.distortion",
-                why: format!("expected up to 14 finite coefficients, got {:?}", k.distortion),
+                why: format!(
+                    "expected up to 14 finite coefficients, got {:?}",
+                    k.distortion
+                ),
             });
         }
         Ok(Self {

@@ -28,7 +28,7 @@ pub fn parse_seconds_ns(text: &str) -> Option<u64> {
 pub fn format_seconds(stamp_ns: u64) -> String {
     let secs = stamp_ns / 1_000_000_000;
     let nanos = stamp_ns % 1_000_000_000;
-    if nanos % 1000 == 0 {
+    if nanos.is_multiple_of(1000) {
         format!("{secs}.{:06}", nanos / 1000)
     } else {
         format!("{secs}.{nanos:09}")
@@ -47,7 +47,10 @@ mod tests {
         );
         assert_eq!(parse_seconds_ns("0.066667"), Some(66_667_000));
         assert_eq!(parse_seconds_ns("12"), Some(12_000_000_000));
-        assert_eq!(parse_seconds_ns("1305031228.5331"), Some(1_305_031_228_533_100_000));
+        assert_eq!(
+            parse_seconds_ns("1305031228.5331"),
+            Some(1_305_031_228_533_100_000)
+        );
         for bad in ["", ".5", "1.2.3", "-1.0", "1e9", "1.0000000001", "abc"] {
             assert_eq!(parse_seconds_ns(bad), None, "{bad}");
         }
@@ -55,9 +58,17 @@ mod tests {
 
     #[test]
     fn format_round_trips() {
-        for t in [0, 66_667_000, 1_305_031_229_528_748_000, 1_305_031_229_528_748_123] {
+        for t in [
+            0,
+            66_667_000,
+            1_305_031_229_528_748_000,
+            1_305_031_229_528_748_123,
+        ] {
             assert_eq!(parse_seconds_ns(&format_seconds(t)), Some(t));
         }
-        assert_eq!(format_seconds(1_305_031_229_528_748_000), "1305031229.528748");
+        assert_eq!(
+            format_seconds(1_305_031_229_528_748_000),
+            "1305031229.528748"
+        );
     }
 }

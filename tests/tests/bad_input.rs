@@ -2,6 +2,8 @@
 //! wrong token, garbage and truncated protobuf, mismatched dimensions, a dump
 //! with a missing PNG.
 
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use bytes::{Buf, BufMut};
@@ -59,14 +61,22 @@ fn hello(width: u32, height: u32) -> pb::SessionHello {
 
 fn authed<T>(msg: T) -> tonic::Request<T> {
     let mut req = tonic::Request::new(msg);
-    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    req.metadata_mut()
+        .insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
     req
 }
 
 /// Raw gRPC stream of the given byte messages; returns what came back: the
 /// decoded downlink messages, then the terminating status if any.
-async fn raw_stream(url: &str, messages: Vec<Vec<u8>>) -> (Vec<pb::DownlinkMessage>, Option<Status>) {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string()).unwrap().connect().await.unwrap();
+async fn raw_stream(
+    url: &str,
+    messages: Vec<Vec<u8>>,
+) -> (Vec<pb::DownlinkMessage>, Option<Status>) {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     let mut grpc = tonic::client::Grpc::new(channel);
     grpc.ready().await.unwrap();
     let path = tonic::codegen::http::uri::PathAndQuery::from_static("/semlink.v1.Uplink/Stream");
@@ -78,7 +88,9 @@ async fn raw_stream(url: &str, messages: Vec<Vec<u8>>) -> (Vec<pb::DownlinkMessa
             let mut inbound = resp.into_inner();
             loop {
                 match inbound.message().await {
-                    Ok(Some(bytes)) => got.push(pb::DownlinkMessage::decode(bytes.as_slice()).unwrap()),
+                    Ok(Some(bytes)) => {
+                        got.push(pb::DownlinkMessage::decode(bytes.as_slice()).unwrap())
+                    }
                     Ok(None) => return (got, None),
                     Err(status) => return (got, Some(status)),
                 }
@@ -93,13 +105,18 @@ fn frame(width: u32, height: u32, sequence: u64) -> pb::Frame {
             sequence,
             rgb_stamp_ns: sequence * 33_000_000,
             depth_stamp_ns: sequence * 33_000_000,
-            intrinsics: Some(pb::CameraIntrinsics::from(&semlink_proto::Intrinsics::tum_freiburg1())),
+            intrinsics: Some(pb::CameraIntrinsics::from(
+                &semlink_proto::Intrinsics::tum_freiburg1(),
+            )),
             color_codec: pb::ColorCodec::Raw as i32,
             width,
             height,
             ..Default::default()
         }),
-        color: Some(pb::ColorPayload { codec: pb::ColorCodec::Raw as i32, data: vec![128; (3 * width * height) as usize] }),
+        color: Some(pb::ColorPayload {
+            codec: pb::ColorCodec::Raw as i32,
+            data: vec![128; (3 * width * height) as usize],
+        }),
         depth: Some(pb::DepthPayload {
             codec: pb::DepthCodec::Raw as i32,
             width,
@@ -125,32 +142,62 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     let out = stream(&cloud, &common::fixture(), &wrong, 1);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(stderr.contains("refused") && stderr.contains("bearer token"), "{stderr}");
+    assert!(
+        stderr.contains("refused") && stderr.contains("bearer token"),
+        "{stderr}"
+    );
     cloud.assert_alive();
 
     // 2. Garbage instead of a protobuf hello.
     let (_, status) = raw_stream(&url, vec![vec![0xFF; 16]]).await;
     let status = status.expect("an error status");
-    assert!(status.message().to_lowercase().contains("decode"), "{status:?}");
+    assert!(
+        status.message().to_lowercase().contains("decode"),
+        "{status:?}"
+    );
     cloud.assert_alive();
 
     // 3. A valid hello, then a truncated frame: the session ends with a malformed-stream status.
     let hello_bytes = up(uplink_message::Msg::Hello(hello(8, 6))).encode_to_vec();
     let frame_bytes = up(uplink_message::Msg::Frame(frame(8, 6, 1))).encode_to_vec();
-    let (got, status) = raw_stream(&url, vec![hello_bytes.clone(), frame_bytes[..frame_bytes.len() / 2].to_vec()]).await;
-    assert!(matches!(got.first().and_then(|m| m.msg.as_ref()), Some(downlink_message::Msg::Accepted(_))), "{got:?}");
+    let (got, status) = raw_stream(
+        &url,
+        vec![
+            hello_bytes.clone(),
+            frame_bytes[..frame_bytes.len() / 2].to_vec(),
+        ],
+    )
+    .await;
+    assert!(
+        matches!(
+            got.first().and_then(|m| m.msg.as_ref()),
+            Some(downlink_message::Msg::Accepted(_))
+        ),
+        "{got:?}"
+    );
     let status = status.expect("an error status");
     assert!(status.message().contains("malformed"), "{status:?}");
     cloud.assert_alive();
 
     // 4. Mismatched dimensions: the frame is rejected with a reason, the session goes on.
-    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
+    let channel = tonic::transport::Endpoint::from_shared(url.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     let msgs = vec![
-        up(uplink_message::Msg::Hello(pb::SessionHello { run_id: 43, ..hello(8, 6) })),
+        up(uplink_message::Msg::Hello(pb::SessionHello {
+            run_id: 43,
+            ..hello(8, 6)
+        })),
         up(uplink_message::Msg::Frame(frame(4, 3, 1))),
         up(uplink_message::Msg::Frame(frame(8, 6, 2))),
     ];
-    let mut inbound = UplinkClient::new(channel).stream(authed(tokio_stream::iter(msgs))).await.unwrap().into_inner();
+    let mut inbound = UplinkClient::new(channel)
+        .stream(authed(tokio_stream::iter(msgs)))
+        .await
+        .unwrap()
+        .into_inner();
     let mut acks = Vec::new();
     while let Some(m) = inbound.message().await.unwrap() {
         if let Some(downlink_message::Msg::Ack(a)) = m.msg {
@@ -159,12 +206,20 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     }
     assert_eq!(acks.len(), 2, "{acks:?}");
     assert_eq!(acks[0].status, pb::AckStatus::Rejected as i32);
-    assert!(acks[0].detail.contains("4x3") && acks[0].detail.contains("8x6"), "{}", acks[0].detail);
+    assert!(
+        acks[0].detail.contains("4x3") && acks[0].detail.contains("8x6"),
+        "{}",
+        acks[0].detail
+    );
     assert_eq!(acks[1].status, pb::AckStatus::Ok as i32, "{:?}", acks[1]);
     cloud.assert_alive();
 
     // 5. An unknown model is refused before any frame.
-    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
+    let channel = tonic::transport::Endpoint::from_shared(url.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     let learned = pb::SessionHello {
         color_codec: pb::ColorCodec::LearnedVq as i32,
         model_id: "vq-k512".into(),
@@ -172,31 +227,55 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
         ..hello(8, 6)
     };
     let err = UplinkClient::new(channel)
-        .stream(authed(tokio_stream::iter(vec![up(uplink_message::Msg::Hello(learned))])))
+        .stream(authed(tokio_stream::iter(vec![up(
+            uplink_message::Msg::Hello(learned),
+        )])))
         .await
         .expect_err("refused");
     assert_eq!(err.code(), tonic::Code::FailedPrecondition);
-    assert!(err.message().contains("vq-k512") && err.message().contains("abab"), "{err:?}");
+    assert!(
+        err.message().contains("vq-k512") && err.message().contains("abab"),
+        "{err:?}"
+    );
     cloud.assert_alive();
 
     // 6. A dump with a missing PNG: the edge names the file and sends nothing.
     let broken = work.path().join("broken-dump");
     copy_dir(&common::fixture(), &broken);
-    let victim = std::fs::read_dir(broken.join("rgb")).unwrap().next().unwrap().unwrap().path();
+    let victim = std::fs::read_dir(broken.join("rgb"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     std::fs::remove_file(&victim).unwrap();
     let out = stream(&cloud, &broken, &token_file(work.path()), 2);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(stderr.contains(victim.file_name().unwrap().to_str().unwrap()) && stderr.contains("missing"), "{stderr}");
+    assert!(
+        stderr.contains(victim.file_name().unwrap().to_str().unwrap())
+            && stderr.contains("missing"),
+        "{stderr}"
+    );
 
     // After all that, a good client still streams everything.
     let out = stream(&cloud, &common::fixture(), &token_file(work.path()), 3);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["frames_acked"], 5);
     let metrics = cloud.http_get("/metrics").unwrap();
-    assert!(metrics.contains("semlink_sessions_total{outcome=\"refused\"}"), "{metrics}");
-    assert!(metrics.contains("semlink_frames_total{outcome=\"rejected\"} 1"), "{metrics}");
+    assert!(
+        metrics.contains("semlink_sessions_total{outcome=\"refused\"}"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("semlink_frames_total{outcome=\"rejected\"} 1"),
+        "{metrics}"
+    );
 }
 
 fn copy_dir(from: &std::path::Path, to: &std::path::Path) {

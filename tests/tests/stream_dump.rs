@@ -2,6 +2,8 @@
 //! every associated frame arrives, depth is bit-identical, the cloud's dump
 //! re-reads with the same association, and the JPEG PSNR of each frame is reported.
 
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use std::path::Path;
@@ -14,7 +16,11 @@ fn stream_and_verify(dump_dir: &Path, min_frames: usize) {
     let work = tempfile::tempdir().unwrap();
     let cloud = Cloud::start(work.path());
     let source = TumDump::open(dump_dir).unwrap();
-    assert!(source.len() >= min_frames, "{} associated frames", source.len());
+    assert!(
+        source.len() >= min_frames,
+        "{} associated frames",
+        source.len()
+    );
 
     let out = stream(&cloud, dump_dir, &token_file(work.path()), 1);
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -25,8 +31,16 @@ fn stream_and_verify(dump_dir: &Path, min_frames: usize) {
     assert_eq!(summary["frames_rejected"], 0);
 
     let received = TumDump::open(cloud.out.join("robot/run-1")).expect("cloud dump re-reads");
-    assert_eq!(received.len(), source.len(), "every associated frame arrived");
-    assert_eq!(received.associated_stamps(), source.associated_stamps(), "same association");
+    assert_eq!(
+        received.len(),
+        source.len(),
+        "every associated frame arrived"
+    );
+    assert_eq!(
+        received.associated_stamps(),
+        source.associated_stamps(),
+        "same association"
+    );
     assert_eq!(received.intrinsics(), source.intrinsics());
 
     let mut psnrs = Vec::new();
@@ -39,13 +53,22 @@ fn stream_and_verify(dump_dir: &Path, min_frames: usize) {
     }
     let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
     let min = psnrs.iter().copied().fold(f64::INFINITY, f64::min);
-    println!("JPEG PSNR over {} frames: mean {mean:.2} dB, min {min:.2} dB", psnrs.len());
+    println!(
+        "JPEG PSNR over {} frames: mean {mean:.2} dB, min {min:.2} dB",
+        psnrs.len()
+    );
     assert!(min > 28.0, "JPEG q90 should stay above 28 dB, got {min:.2}");
 
     let sessions = cloud.http_get("/sessions").unwrap();
     assert!(sessions.contains("\"frames_ok\":"), "{sessions}");
     let metrics = cloud.http_get("/metrics").unwrap();
-    assert!(metrics.contains(&format!("semlink_frames_total{{outcome=\"ok\"}} {}", source.len())), "{metrics}");
+    assert!(
+        metrics.contains(&format!(
+            "semlink_frames_total{{outcome=\"ok\"}} {}",
+            source.len()
+        )),
+        "{metrics}"
+    );
 }
 
 #[test]
@@ -55,14 +78,25 @@ fn fixture_dump_streams_end_to_end() {
 
 #[test]
 fn tum_fr1_rpy_head_streams_end_to_end() {
-    let Some(dir) = common::shared_data("tum_fr1_rpy_head") else { return };
+    let Some(dir) = common::shared_data("tum_fr1_rpy_head") else {
+        return;
+    };
     stream_and_verify(&dir, 100);
 }
 
 #[test]
 fn bench_json_has_the_documented_keys() {
-    let out = common::edge(&["bench", "--dump", common::fixture().to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = common::edge(&[
+        "bench",
+        "--dump",
+        common::fixture().to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["frames"], 5);
     let color = v["color"].as_object().unwrap();
@@ -80,5 +114,7 @@ fn bench_json_has_the_documented_keys() {
             assert!(row[key].as_f64().is_some(), "{key} in {row}");
         }
     }
-    assert!(depth["palette-rc"]["bytes_per_frame"].as_f64() < depth["png"]["bytes_per_frame"].as_f64());
+    assert!(
+        depth["palette-rc"]["bytes_per_frame"].as_f64() < depth["png"]["bytes_per_frame"].as_f64()
+    );
 }

@@ -17,10 +17,14 @@ impl JpegCodec {
     /// `quality` in 1..=100; 4:2:0 chroma subsampling, as cameras and browsers use.
     pub fn new(quality: u8) -> RgbdResult<Self> {
         if !(1..=100).contains(&quality) {
-            return Err(RgbdError::Jpeg(format!("quality must be 1..=100, got {quality}")));
+            return Err(RgbdError::Jpeg(format!(
+                "quality must be 1..=100, got {quality}"
+            )));
         }
         let mut compressor = Compressor::new().map_err(jpeg_err)?;
-        compressor.set_quality(i32::from(quality)).map_err(jpeg_err)?;
+        compressor
+            .set_quality(i32::from(quality))
+            .map_err(jpeg_err)?;
         compressor.set_subsamp(Subsamp::Sub2x2).map_err(jpeg_err)?;
         Ok(Self {
             quality: i32::from(quality),
@@ -99,7 +103,9 @@ mod tests {
     use crate::quality::psnr_db;
 
     fn gradient(w: u32, h: u32) -> RgbImage {
-        RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 4) as u8, (y * 4) as u8, ((x + y) * 2) as u8]))
+        RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 4) as u8, ((x + y) * 2) as u8])
+        })
     }
 
     #[test]
@@ -118,11 +124,17 @@ mod tests {
     fn garbage_is_an_error_not_a_panic() {
         let mut c = JpegCodec::new(75).unwrap();
         for data in [vec![], vec![0xFF, 0xD8, 0xFF], vec![7u8; 1000]] {
-            let payload = ColorPayload { codec: ColorCodecId::Jpeg as i32, data };
+            let payload = ColorPayload {
+                codec: ColorCodecId::Jpeg as i32,
+                data,
+            };
             assert!(c.decode(&payload).is_err());
         }
         let good = c.encode(&gradient(32, 32)).unwrap();
-        let truncated = ColorPayload { data: good.data[..good.data.len() / 2].to_vec(), ..good };
+        let truncated = ColorPayload {
+            data: good.data[..good.data.len() / 2].to_vec(),
+            ..good
+        };
         // libjpeg-turbo may decode a truncated file with grey fill or fail; either way no panic.
         let _ = c.decode(&truncated);
         assert!(JpegCodec::new(0).is_err());

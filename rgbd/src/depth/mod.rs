@@ -77,7 +77,10 @@ impl DepthCodecKind {
         let kind = Self::from_wire(payload.codec)?;
         let (w, h) = (payload.width, payload.height);
         if w == 0 || h == 0 || u64::from(w) * u64::from(h) > MAX_PIXELS {
-            return Err(RgbdError::corrupt("depth", format!("refusing a {w}x{h} frame")));
+            return Err(RgbdError::corrupt(
+                "depth",
+                format!("refusing a {w}x{h} frame"),
+            ));
         }
         let n = w as usize * h as usize;
         let pixels = match kind {
@@ -126,7 +129,11 @@ pub(crate) mod test_frames {
             if r % 23 == 0 || (x < w / 8 && y > h / 2) {
                 return image::Luma([0]);
             }
-            let metres = if x > w / 2 && x < 3 * w / 4 && y > h / 3 { 0.9 } else { 1.5 + 0.002 * f64::from(y) };
+            let metres = if x > w / 2 && x < 3 * w / 4 && y > h / 3 {
+                0.9
+            } else {
+                1.5 + 0.002 * f64::from(y)
+            };
             // Kinect v1 depth from 11-bit disparity: z = 1 / (a - b d).
             let disparity = (1.0 / metres - 0.0) / 0.0029 + (r % 3) as f64 - 1.0;
             let z = 1.0 / (disparity.round() * 0.0029);
@@ -162,13 +169,23 @@ mod tests {
         let cases = [
             DepthImage::new(1, 1),
             DepthImage::from_pixel(5, 3, image::Luma([u16::MAX])),
-            DepthImage::from_fn(17, 9, |x, y| image::Luma([((x * 7919 + y * 104_729) % 65_536) as u16])),
+            DepthImage::from_fn(17, 9, |x, y| {
+                image::Luma([((x * 7919 + y * 104_729) % 65_536) as u16])
+            }),
             DepthImage::from_fn(300, 2, |x, _| image::Luma([x as u16 * 211])),
         ];
         for depth in cases {
-            for kind in [DepthCodecKind::RvlZstd { level: 1 }, DepthCodecKind::PaletteRc] {
+            for kind in [
+                DepthCodecKind::RvlZstd { level: 1 },
+                DepthCodecKind::PaletteRc,
+            ] {
                 let payload = kind.encode(&depth).unwrap();
-                assert_eq!(DepthCodecKind::decode(&payload).unwrap(), depth, "{}", kind.name());
+                assert_eq!(
+                    DepthCodecKind::decode(&payload).unwrap(),
+                    depth,
+                    "{}",
+                    kind.name()
+                );
             }
         }
     }
@@ -176,7 +193,12 @@ mod tests {
     #[test]
     fn corrupt_payloads_are_errors() {
         let depth = kinect_like(64, 48, 9);
-        for kind in [DepthCodecKind::Raw, DepthCodecKind::Png, DepthCodecKind::RvlZstd { level: 1 }, DepthCodecKind::PaletteRc] {
+        for kind in [
+            DepthCodecKind::Raw,
+            DepthCodecKind::Png,
+            DepthCodecKind::RvlZstd { level: 1 },
+            DepthCodecKind::PaletteRc,
+        ] {
             let good = kind.encode(&depth).unwrap();
             let mut bad_sizes = good.clone();
             bad_sizes.width = 1 << 20;
@@ -193,7 +215,12 @@ mod tests {
             }
             let _ = DepthCodecKind::decode(&flipped);
         }
-        let unknown = DepthPayload { codec: 99, width: 2, height: 2, data: vec![] };
+        let unknown = DepthPayload {
+            codec: 99,
+            width: 2,
+            height: 2,
+            data: vec![],
+        };
         assert!(DepthCodecKind::decode(&unknown).is_err());
     }
 }

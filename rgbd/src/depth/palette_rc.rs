@@ -81,7 +81,10 @@ pub fn encode(pixels: &[u16], width: usize) -> Vec<u8> {
             let mag = r.unsigned_abs() - 1;
             for k in 0..UNARY {
                 let more = mag > k;
-                enc.bit(&mut m.magnitude[ctx][(k as usize).min(MAG_MODELS - 1)], more);
+                enc.bit(
+                    &mut m.magnitude[ctx][(k as usize).min(MAG_MODELS - 1)],
+                    more,
+                );
                 if !more {
                     break;
                 }
@@ -126,7 +129,9 @@ pub fn decode(data: &[u8], width: usize, height: usize) -> RgbdResult<Vec<u16>> 
         let mut x = 0;
         let mut run_valid = false;
         while x < width {
-            let coded = m.runs[usize::from(run_valid)].decode(&mut dec).ok_or_else(|| err("bad run length"))? as usize;
+            let coded = m.runs[usize::from(run_valid)]
+                .decode(&mut dec)
+                .ok_or_else(|| err("bad run length"))? as usize;
             let run = if x == 0 { coded } else { coded + 1 };
             if run > width - x {
                 return Err(err("run past the end of a row"));
@@ -146,16 +151,24 @@ pub fn decode(data: &[u8], width: usize, height: usize) -> RgbdResult<Vec<u16>> 
         if dec.bit(&mut m.zero[ctx]) {
             let negative = dec.bit(&mut m.sign[ctx]);
             let mut mag = 0u32;
-            while mag < UNARY && dec.bit(&mut m.magnitude[ctx][(mag as usize).min(MAG_MODELS - 1)]) {
+            while mag < UNARY && dec.bit(&mut m.magnitude[ctx][(mag as usize).min(MAG_MODELS - 1)])
+            {
                 mag += 1;
             }
             if mag >= UNARY {
-                mag = m.escape.decode(&mut dec).ok_or_else(|| err("bad escape"))?.saturating_add(UNARY);
+                mag = m
+                    .escape
+                    .decode(&mut dec)
+                    .ok_or_else(|| err("bad escape"))?
+                    .saturating_add(UNARY);
             }
             let abs = i64::from(mag) + 1;
-            r = i32::try_from(if negative { -abs } else { abs }).map_err(|_| err("residual out of range"))?;
+            r = i32::try_from(if negative { -abs } else { abs })
+                .map_err(|_| err("residual out of range"))?;
         }
-        let v = pred.checked_add(r).ok_or_else(|| err("residual out of range"))?;
+        let v = pred
+            .checked_add(r)
+            .ok_or_else(|| err("residual out of range"))?;
         if v < 1 || v as usize > n {
             return Err(err("palette index out of range"));
         }
@@ -202,11 +215,20 @@ fn context(index: &[u16], width: usize, i: usize, last: i32) -> (usize, i32) {
         }
     }
     let has_up = i >= width;
-    let get = |ok: bool, j: usize| if ok && index[j] != 0 { Some(i32::from(index[j])) } else { None };
+    let get = |ok: bool, j: usize| {
+        if ok && index[j] != 0 {
+            Some(i32::from(index[j]))
+        } else {
+            None
+        }
+    };
     let a = get(x > 0, i.wrapping_sub(1));
     let b = get(has_up, i.wrapping_sub(width));
     let c = get(has_up && x > 0, i.wrapping_sub(width + 1));
-    let e = get(has_up && x + 1 < width, i.wrapping_sub(width).wrapping_add(1));
+    let e = get(
+        has_up && x + 1 < width,
+        i.wrapping_sub(width).wrapping_add(1),
+    );
     if let (Some(a), Some(b), Some(c), Some(e)) = (a, b, c, e) {
         let ctx = (quantise(b - c) * 7 + quantise(a - c)) * 7 + quantise(e - b);
         return (ctx, median_edge(a, b, c));

@@ -219,7 +219,9 @@ mod tests {
         let mut enc = Encoder::new(Vec::new());
         let mut probs = [Bit::default(); 4];
         let mut gamma = GammaModel::default();
-        let mut values: Vec<u32> = (0..5000u32).map(|i| i.wrapping_mul(2_654_435_761) >> (i % 32)).collect();
+        let mut values: Vec<u32> = (0..5000u32)
+            .map(|i| i.wrapping_mul(2_654_435_761) >> (i % 32))
+            .collect();
         values.extend([0, 1, u32::MAX, u32::MAX - 1]);
         for (i, &v) in values.iter().enumerate() {
             enc.bit(&mut probs[i % 4], v & 1 == 1);

@@ -7,19 +7,30 @@ use crate::frame::DepthImage;
 use crate::{RgbdError, RgbdResult};
 
 pub fn encode_raw(depth: &DepthImage) -> Vec<u8> {
-    depth.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect()
+    depth
+        .as_raw()
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect()
 }
 
 pub fn decode_raw(data: &[u8], pixels: usize) -> RgbdResult<Vec<u16>> {
     if data.len() != 2 * pixels {
-        return Err(RgbdError::corrupt("raw", format!("{} bytes for {pixels} pixels", data.len())));
+        return Err(RgbdError::corrupt(
+            "raw",
+            format!("{} bytes for {pixels} pixels", data.len()),
+        ));
     }
-    Ok(data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect())
+    Ok(data
+        .chunks_exact(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect())
 }
 
 pub fn encode_png(depth: &DepthImage) -> RgbdResult<Vec<u8>> {
     let mut out = Vec::new();
-    let encoder = PngEncoder::new_with_quality(&mut out, CompressionType::Default, FilterType::Adaptive);
+    let encoder =
+        PngEncoder::new_with_quality(&mut out, CompressionType::Default, FilterType::Adaptive);
     DynamicImage::ImageLuma16(depth.clone())
         .write_with_encoder(encoder)
         .map_err(|e| RgbdError::corrupt("png", e.to_string()))?;
@@ -33,8 +44,15 @@ pub fn decode_png(data: &[u8], w: u32, h: u32) -> RgbdResult<DepthImage> {
         DynamicImage::ImageLuma16(d) if d.dimensions() == (w, h) => Ok(d),
         DynamicImage::ImageLuma16(d) => Err(RgbdError::corrupt(
             "png",
-            format!("image is {}x{}, payload says {w}x{h}", d.width(), d.height()),
+            format!(
+                "image is {}x{}, payload says {w}x{h}",
+                d.width(),
+                d.height()
+            ),
         )),
-        other => Err(RgbdError::corrupt("png", format!("not 16-bit grey: {:?}", other.color()))),
+        other => Err(RgbdError::corrupt(
+            "png",
+            format!("not 16-bit grey: {:?}", other.color()),
+        )),
     }
 }

@@ -60,13 +60,15 @@ pub fn decode(data: &[u8], pixels: usize) -> RgbdResult<Vec<u16>> {
 }
 
 pub fn encode_zstd(pixels: &[u16], level: i32) -> RgbdResult<Vec<u8>> {
-    zstd::bulk::compress(&encode(pixels), level).map_err(|e| RgbdError::corrupt("rvl+zstd", e.to_string()))
+    zstd::bulk::compress(&encode(pixels), level)
+        .map_err(|e| RgbdError::corrupt("rvl+zstd", e.to_string()))
 }
 
 pub fn decode_zstd(data: &[u8], pixels: usize) -> RgbdResult<Vec<u16>> {
     // RVL never needs more than 6 nibbles per pixel plus run lengths.
     let bound = 8 * pixels + 64;
-    let rvl = zstd::bulk::decompress(data, bound).map_err(|e| RgbdError::corrupt("rvl+zstd", e.to_string()))?;
+    let rvl = zstd::bulk::decompress(data, bound)
+        .map_err(|e| RgbdError::corrupt("rvl+zstd", e.to_string()))?;
     decode(&rvl, pixels)
 }
 

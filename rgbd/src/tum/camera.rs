@@ -16,7 +16,7 @@ pub fn read_camera_file(path: &Path) -> RgbdResult<Intrinsics> {
         why,
     };
     let tokens: Vec<&str> = body.split_whitespace().collect();
-    if tokens.len() % 2 != 0 {
+    if !tokens.len().is_multiple_of(2) {
         return Err(err("expected `name value` pairs".into()));
     }
     let mut k = Intrinsics {

@@ -36,8 +36,8 @@ pub fn read_index(path: &Path) -> RgbdResult<Vec<IndexEntry>> {
                 fields.len()
             )));
         };
-        let stamp_ns = parse_seconds_ns(stamp)
-            .ok_or_else(|| parse_err(format!("bad timestamp `{stamp}`")))?;
+        let stamp_ns =
+            parse_seconds_ns(stamp).ok_or_else(|| parse_err(format!("bad timestamp `{stamp}`")))?;
         if let Some(prev) = entries.last() {
             if stamp_ns <= prev.stamp_ns {
                 return Err(parse_err(format!(
@@ -115,7 +115,8 @@ mod tests {
 
     #[test]
     fn reads_entries_and_skips_comments() {
-        let (_d, p) = write("# color images\n# timestamp filename\n1.5 rgb/1.5.png\n\n2.0 rgb/2.0.png\n");
+        let (_d, p) =
+            write("# color images\n# timestamp filename\n1.5 rgb/1.5.png\n\n2.0 rgb/2.0.png\n");
         let e = read_index(&p).unwrap();
         assert_eq!(e.len(), 2);
         assert_eq!(e[0].stamp_ns, 1_500_000_000);
@@ -132,15 +133,24 @@ mod tests {
 
     #[test]
     fn malformed_lines_are_errors() {
-        for text in ["1.0\n", "x rgb/a.png\n", "1.0 /etc/passwd\n", "1.0 ../a.png\n"] {
+        for text in [
+            "1.0\n",
+            "x rgb/a.png\n",
+            "1.0 /etc/passwd\n",
+            "1.0 ../a.png\n",
+        ] {
             let (_d, p) = write(text);
-            assert!(matches!(read_index(&p), Err(RgbdError::Parse { line: 1, .. })), "{text}");
+            assert!(
+                matches!(read_index(&p), Err(RgbdError::Parse { line: 1, .. })),
+                "{text}"
+            );
         }
     }
 
     #[test]
     fn groundtruth_parses() {
-        let (_d, p) = write("# gt\n1305031228.5331 1.2933 0.6479 1.5589 0.6614 0.6499 -0.2930 -0.2330\n");
+        let (_d, p) =
+            write("# gt\n1305031228.5331 1.2933 0.6479 1.5589 0.6614 0.6499 -0.2930 -0.2330\n");
         let g = read_groundtruth(&p).unwrap();
         assert_eq!(g[0].stamp_ns, 1_305_031_228_533_100_000);
         assert_eq!(g[0].quaternion_xyzw[3], -0.2330);

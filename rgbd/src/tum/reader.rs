@@ -57,7 +57,10 @@ impl TumDump {
                 if !path.is_file() {
                     return Err(RgbdError::io(
                         path,
-                        std::io::Error::new(std::io::ErrorKind::NotFound, "listed image is missing"),
+                        std::io::Error::new(
+                            std::io::ErrorKind::NotFound,
+                            "listed image is missing",
+                        ),
                     ));
                 }
             }
@@ -155,9 +158,7 @@ fn known_camera_from_header(rgb_list: &Path) -> Option<Intrinsics> {
         .take_while(|l| l.starts_with('#'))
         .collect::<Vec<_>>()
         .join("\n");
-    header
-        .contains("freiburg1")
-        .then(Intrinsics::tum_freiburg1)
+    header.contains("freiburg1").then(Intrinsics::tum_freiburg1)
 }
 
 /// 8-bit colour: PNG (RGB or RGBA) or JPEG.

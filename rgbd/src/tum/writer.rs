@@ -25,7 +25,11 @@ pub struct TumDumpWriter {
 
 impl TumDumpWriter {
     /// Creates (or truncates) the dump at `dir`. `source` goes into the list headers.
-    pub fn create(dir: impl AsRef<Path>, intrinsics: Option<&Intrinsics>, source: &str) -> RgbdResult<Self> {
+    pub fn create(
+        dir: impl AsRef<Path>,
+        intrinsics: Option<&Intrinsics>,
+        source: &str,
+    ) -> RgbdResult<Self> {
         let dir = dir.as_ref().to_path_buf();
         for sub in ["rgb", "depth"] {
             let p = dir.join(sub);
@@ -36,8 +40,14 @@ impl TumDumpWriter {
             std::fs::write(&p, camera_file_text(k)).map_err(|e| RgbdError::io(&p, e))?;
         }
         let source = source.replace('\n', " ");
-        let rgb_list = list_file(&dir.join("rgb.txt"), &format!("# color images\n# file: '{source}'\n# timestamp filename\n"))?;
-        let depth_list = list_file(&dir.join("depth.txt"), &format!("# depth maps\n# file: '{source}'\n# timestamp filename\n"))?;
+        let rgb_list = list_file(
+            &dir.join("rgb.txt"),
+            &format!("# color images\n# file: '{source}'\n# timestamp filename\n"),
+        )?;
+        let depth_list = list_file(
+            &dir.join("depth.txt"),
+            &format!("# depth maps\n# file: '{source}'\n# timestamp filename\n"),
+        )?;
         Ok(Self {
             dir,
             rgb_list,
@@ -66,24 +76,41 @@ impl TumDumpWriter {
         let stamp = format_seconds(stamp_ns);
         let rel = format!("rgb/{stamp}.png");
         write_png(&self.dir.join(&rel), DynamicImage::ImageRgb8(rgb.clone()))?;
-        append_line(&mut self.rgb_list, &self.dir.join("rgb.txt"), &format!("{stamp} {rel}\n"))
+        append_line(
+            &mut self.rgb_list,
+            &self.dir.join("rgb.txt"),
+            &format!("{stamp} {rel}\n"),
+        )
     }
 
     pub fn write_depth(&mut self, stamp_ns: u64, depth: &DepthImage) -> RgbdResult<()> {
         let stamp = format_seconds(stamp_ns);
         let rel = format!("depth/{stamp}.png");
-        write_png(&self.dir.join(&rel), DynamicImage::ImageLuma16(depth.clone()))?;
-        append_line(&mut self.depth_list, &self.dir.join("depth.txt"), &format!("{stamp} {rel}\n"))
+        write_png(
+            &self.dir.join(&rel),
+            DynamicImage::ImageLuma16(depth.clone()),
+        )?;
+        append_line(
+            &mut self.depth_list,
+            &self.dir.join("depth.txt"),
+            &format!("{stamp} {rel}\n"),
+        )
     }
 
     pub fn write_pose(&mut self, pose: &PoseStamped) -> RgbdResult<()> {
         let path = self.dir.join("groundtruth.txt");
         if self.groundtruth.is_none() {
-            self.groundtruth = Some(list_file(&path, "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n")?);
+            self.groundtruth = Some(list_file(
+                &path,
+                "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n",
+            )?);
         }
         let [tx, ty, tz] = pose.translation;
         let [qx, qy, qz, qw] = pose.quaternion_xyzw;
-        let line = format!("{} {tx} {ty} {tz} {qx} {qy} {qz} {qw}\n", format_seconds(pose.stamp_ns));
+        let line = format!(
+            "{} {tx} {ty} {tz} {qx} {qy} {qz} {qw}\n",
+            format_seconds(pose.stamp_ns)
+        );
         match self.groundtruth.as_mut() {
             Some(w) => append_line(w, &path, &line),
             None => Ok(()),
@@ -106,9 +133,14 @@ fn append_line(w: &mut BufWriter<File>, path: &Path, line: &str) -> RgbdResult<(
 
 fn write_png(path: &Path, img: DynamicImage) -> RgbdResult<()> {
     let file = File::create(path).map_err(|e| RgbdError::io(path, e))?;
-    let encoder = PngEncoder::new_with_quality(BufWriter::new(file), CompressionType::Fast, FilterType::Adaptive);
-    img.write_with_encoder(encoder).map_err(|e| RgbdError::Image {
-        path: path.to_path_buf(),
-        why: e.to_string(),
-    })
+    let encoder = PngEncoder::new_with_quality(
+        BufWriter::new(file),
+        CompressionType::Fast,
+        FilterType::Adaptive,
+    );
+    img.write_with_encoder(encoder)
+        .map_err(|e| RgbdError::Image {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })
 }

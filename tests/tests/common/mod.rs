@@ -39,7 +39,10 @@ pub fn shared_data(name: &str) -> Option<PathBuf> {
     if dir.is_dir() {
         Some(dir)
     } else {
-        eprintln!("SKIPPED: {} not found (set SEMLINK_DATA or put the shared data beside the repo)", dir.display());
+        eprintln!(
+            "SKIPPED: {} not found (set SEMLINK_DATA or put the shared data beside the repo)",
+            dir.display()
+        );
         None
     }
 }
@@ -58,7 +61,10 @@ pub struct Cloud {
 
 impl Cloud {
     pub fn start(work: &Path) -> Self {
-        let port = TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("free port").port();
+        let port = TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("free port")
+            .port();
         let addr = format!("127.0.0.1:{port}");
         let out = work.join("cloud-out");
         let child = Command::new(bin("semlink-cloud"))
@@ -87,7 +93,12 @@ impl Cloud {
     pub fn http_get(&self, path: &str) -> Option<String> {
         let mut s = TcpStream::connect(&self.addr).ok()?;
         s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-        write!(s, "GET {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", self.addr).ok()?;
+        write!(
+            s,
+            "GET {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
+            self.addr
+        )
+        .ok()?;
         let mut text = String::new();
         s.read_to_string(&mut text).ok()?;
         let (head, body) = text.split_once("\r\n\r\n")?;
@@ -95,7 +106,10 @@ impl Cloud {
     }
 
     pub fn assert_alive(&mut self) {
-        assert!(self.child.try_wait().expect("try_wait").is_none(), "semlink-cloud exited");
+        assert!(
+            self.child.try_wait().expect("try_wait").is_none(),
+            "semlink-cloud exited"
+        );
         assert_eq!(self.http_get("/healthz").as_deref(), Some("ok\n"));
     }
 }
@@ -108,7 +122,10 @@ impl Drop for Cloud {
 }
 
 pub fn edge(args: &[&str]) -> Output {
-    Command::new(bin("semlink-edge")).args(args).output().expect("run semlink-edge")
+    Command::new(bin("semlink-edge"))
+        .args(args)
+        .output()
+        .expect("run semlink-edge")
 }
 
 pub fn stream(cloud: &Cloud, dump: &Path, token: &Path, run_id: u64) -> Output {
