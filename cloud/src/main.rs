@@ -61,7 +61,8 @@ fn main() -> Result<()> {
             runtime.block_on(async {
                 let shutdown = async {
                     // systemd stops with SIGTERM, a terminal with Ctrl-C.
-                    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    {
                         Ok(mut term) => {
                             tokio::select! {
                                 _ = tokio::signal::ctrl_c() => {}
