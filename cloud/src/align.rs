@@ -14,6 +14,7 @@ pub struct FrameAligner {
     max_diff_ns: u64,
     rgb: VecDeque<(u64, RgbImage)>,
     depth: VecDeque<(u64, DepthImage)>,
+    newest_ns: u64,
     unpaired: u64,
 }
 
@@ -23,6 +24,7 @@ impl FrameAligner {
             max_diff_ns,
             rgb: VecDeque::new(),
             depth: VecDeque::new(),
+            newest_ns: 0,
             unpaired: 0,
         }
     }
@@ -39,9 +41,11 @@ impl FrameAligner {
     ) -> Vec<RgbdFrame> {
         let mut out = Vec::new();
         if let Some(r) = rgb {
+            self.newest_ns = self.newest_ns.max(r.0);
             self.rgb.push_back(r);
         }
         if let Some(d) = depth {
+            self.newest_ns = self.newest_ns.max(d.0);
             self.depth.push_back(d);
         }
         // Match closest pairs first, as the offline association does.
@@ -82,14 +86,7 @@ impl FrameAligner {
     }
 
     fn evict(&mut self) {
-        let newest = self
-            .rgb
-            .iter()
-            .map(|r| r.0)
-            .chain(self.depth.iter().map(|d| d.0))
-            .max()
-            .unwrap_or(0);
-        let horizon = newest.saturating_sub(2 * self.max_diff_ns);
+        let horizon = self.newest_ns.saturating_sub(2 * self.max_diff_ns);
         let before = self.rgb.len() + self.depth.len();
         self.rgb.retain(|r| r.0 >= horizon);
         self.depth.retain(|d| d.0 >= horizon);
