@@ -59,6 +59,14 @@ fn hello(width: u32, height: u32) -> pb::SessionHello {
     }
 }
 
+async fn connect(url: &str) -> tonic::transport::Channel {
+    tonic::transport::Endpoint::from_shared(url.to_string())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
+}
+
 fn authed<T>(msg: T) -> tonic::Request<T> {
     let mut req = tonic::Request::new(msg);
     req.metadata_mut()
@@ -72,11 +80,7 @@ async fn raw_stream(
     url: &str,
     messages: Vec<Vec<u8>>,
 ) -> (Vec<pb::DownlinkMessage>, Option<Status>) {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
-        .unwrap()
-        .connect()
-        .await
-        .unwrap();
+    let channel = connect(url).await;
     let mut grpc = tonic::client::Grpc::new(channel);
     grpc.ready().await.unwrap();
     let path = tonic::codegen::http::uri::PathAndQuery::from_static("/semlink.v1.Uplink/Stream");
@@ -180,11 +184,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     cloud.assert_alive();
 
     // 4. Mismatched dimensions: the frame is rejected with a reason, the session goes on.
-    let channel = tonic::transport::Endpoint::from_shared(url.clone())
-        .unwrap()
-        .connect()
-        .await
-        .unwrap();
+    let channel = connect(&url).await;
     let msgs = vec![
         up(uplink_message::Msg::Hello(pb::SessionHello {
             run_id: 43,
@@ -215,11 +215,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     cloud.assert_alive();
 
     // 5. An unknown model is refused before any frame.
-    let channel = tonic::transport::Endpoint::from_shared(url.clone())
-        .unwrap()
-        .connect()
-        .await
-        .unwrap();
+    let channel = connect(&url).await;
     let learned = pb::SessionHello {
         color_codec: pb::ColorCodec::LearnedVq as i32,
         model_id: "vq-k512".into(),
