@@ -84,11 +84,9 @@ impl Uplink for UplinkService {
         let _ = out_tx
             .send(Ok(downlink(downlink_message::Msg::Accepted(accepted))))
             .await;
-        let metrics = Arc::clone(&self.metrics);
         tokio::spawn(async move {
             relay(inbound, run, format, &session, out_tx).await;
             session.stats.active.store(false, Ordering::Relaxed);
-            metrics.sessions_active.dec();
             tracing::info!(session = %session.session_id, "session ended");
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(out_rx))))
@@ -119,7 +117,6 @@ impl UplinkService {
         });
         self.sessions.insert(id, Arc::clone(&session));
         self.metrics.session("accepted");
-        self.metrics.sessions_active.inc();
         session
     }
 }

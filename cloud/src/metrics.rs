@@ -16,6 +16,7 @@ pub struct Metrics {
     pub decode_seconds: Histogram,
     pub edge_dropped: Counter,
     pub unpaired: Counter,
+    /// Set from the session registry when `/metrics` is read.
     pub sessions_active: Gauge,
     pub sessions: Family<Labels, Counter>,
 }

@@ -83,11 +83,7 @@ impl DepthMethod {
                 Ok((payload.data.len(), ms(t1 - t0), ms(t2 - t1), back == *depth))
             }
             Self::Zstd(level) => {
-                let raw: Vec<u8> = depth
-                    .as_raw()
-                    .iter()
-                    .flat_map(|v| v.to_le_bytes())
-                    .collect();
+                let raw = DepthCodecKind::Raw.encode(depth)?.data;
                 let z = zstd::bulk::compress(&raw, level)
                     .map_err(|e| RgbdError::Unsupported(e.to_string()))?;
                 let t1 = Instant::now();
