@@ -1,20 +1,25 @@
-//! HTTP API beside the gRPC ingest: `/healthz`, `/metrics`, `/sessions`.
+//! HTTP API beside the gRPC ingest: `/healthz`, `/metrics`, `/sessions`, and
+//! `/models/<id>/<file>` (bearer token) for edges fetching their encoder.
 
 use std::sync::Arc;
 
-use axum::extract::State;
-use axum::http::header;
+use axum::extract::{Path, State};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::IntoResponse;
 use axum::routing::get;
 use axum::{Json, Router};
 
+use crate::auth::TokenAuth;
 use crate::metrics::Metrics;
+use crate::models::{ModelDir, ModelFileError};
 use crate::session::{SessionRegistry, SessionView};
 
 #[derive(Clone)]
 pub struct ApiState {
     pub sessions: Arc<SessionRegistry>,
     pub metrics: Arc<Metrics>,
+    pub auth: Option<TokenAuth>,
+    pub models: Option<Arc<ModelDir>>,
 }
 
 pub fn router(state: ApiState) -> Router {
@@ -22,6 +27,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/healthz", get(|| async { "ok\n" }))
         .route("/metrics", get(metrics))
         .route("/sessions", get(sessions))
+        .route("/models/{id}/{file}", get(model_file))
         .with_state(state)
 }
 
@@ -39,6 +45,47 @@ async fn metrics(State(state): State<ApiState>) -> impl IntoResponse {
     )
 }
 
+async fn model_file(
+    State(state): State<ApiState>,
+    Path((id, file)): Path<(String, String)>,
+    headers: HeaderMap,
+) -> axum::response::Response {
+    let authorized = state.auth.as_ref().is_some_and(|auth| {
+        auth.check_header(
+            headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok()),
+        )
+    });
+    if !authorized {
+        return (
+            StatusCode::UNAUTHORIZED,
+            "invalid or missing bearer token\n",
+        )
+            .into_response();
+    }
+    let Some(models) = state.models.clone() else {
+        return (
+            StatusCode::NOT_FOUND,
+            "this server has no --models directory\n",
+        )
+            .into_response();
+    };
+    let read = tokio::task::spawn_blocking(move || models.read(&id, &file)).await;
+    match read {
+        Ok(Ok((bytes, content_type))) => {
+            ([(header::CONTENT_TYPE, content_type)], bytes).into_response()
+        }
+        Ok(Err(e @ ModelFileError::NotFound)) => {
+            (StatusCode::NOT_FOUND, format!("{e}\n")).into_response()
+        }
+        Ok(Err(e @ ModelFileError::Corrupt(_))) => {
+            (StatusCode::INTERNAL_SERVER_ERROR, format!("{e}\n")).into_response()
+        }
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("{e}\n")).into_response(),
+    }
+}
+
 async fn sessions(State(state): State<ApiState>) -> Json<Vec<SessionView>> {
     Json(state.sessions.views())
 }
@@ -54,6 +101,8 @@ mod tests {
         ApiState {
             sessions: Arc::new(SessionRegistry::default()),
             metrics: Arc::new(Metrics::new()),
+            auth: TokenAuth::new("t0ken"),
+            models: None,
         }
     }
 
@@ -78,5 +127,9 @@ mod tests {
         assert!(body.contains("semlink_decode_seconds"), "{body}");
         assert_eq!(get_body("/sessions").await, (StatusCode::OK, "[]".into()));
         assert_eq!(get_body("/nope").await.0, StatusCode::NOT_FOUND);
+        assert_eq!(
+            get_body("/models/m1/manifest.json").await.0,
+            StatusCode::UNAUTHORIZED
+        );
     }
 }

@@ -29,6 +29,13 @@ impl TokenAuth {
         }
     }
 
+    /// An HTTP `authorization` header value.
+    pub fn check_header(&self, value: Option<&str>) -> bool {
+        value
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .is_some_and(|t| self.matches(t.trim()))
+    }
+
     fn matches(&self, candidate: &str) -> bool {
         let c = candidate.as_bytes();
         if c.len() != self.token.len() {

@@ -13,6 +13,7 @@ pub mod decode;
 pub mod error;
 pub mod ingest;
 pub mod metrics;
+pub mod models;
 pub mod pipeline;
 pub mod record;
 pub mod server;

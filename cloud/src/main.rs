@@ -30,6 +30,9 @@ enum Command {
         /// Colour–depth pairing bound in ms.
         #[arg(long, default_value_t = 20.0)]
         max_diff_ms: f64,
+        /// Models served to edges: MODELS/<id>/manifest.json + the encoder it names.
+        #[arg(long)]
+        models: Option<PathBuf>,
     },
 }
 
@@ -46,6 +49,7 @@ fn main() -> Result<()> {
             token_file,
             out,
             max_diff_ms,
+            models,
         } => {
             let token = std::fs::read_to_string(&token_file)
                 .with_context(|| format!("reading token file {}", token_file.display()))?;
@@ -80,6 +84,7 @@ fn main() -> Result<()> {
                     token,
                     out,
                     max_diff_ns: (max_diff_ms * 1e6) as u64,
+                    models,
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")
             })

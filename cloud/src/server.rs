@@ -12,6 +12,7 @@ use crate::api::{self, ApiState};
 use crate::auth::TokenAuth;
 use crate::ingest::UplinkService;
 use crate::metrics::Metrics;
+use crate::models::ModelDir;
 use crate::pipeline::Pipelines;
 use crate::session::SessionRegistry;
 use crate::{CloudError, CloudResult};
@@ -21,6 +22,8 @@ pub struct ServerConfig {
     pub token: String,
     pub out: PathBuf,
     pub max_diff_ns: u64,
+    /// Served to edges at /models/<id>/<file>.
+    pub models: Option<PathBuf>,
 }
 
 /// Serves until `shutdown` resolves, then finishes open streams.
@@ -40,7 +43,7 @@ pub async fn serve(
         Arc::clone(&metrics),
     ));
     let uplink = UplinkService {
-        auth,
+        auth: auth.clone(),
         pipelines,
         sessions: Arc::clone(&sessions),
         metrics: Arc::clone(&metrics),
@@ -48,7 +51,14 @@ pub async fn serve(
     let grpc =
         tonic::service::Routes::new(UplinkServer::new(uplink).max_decoding_message_size(64 << 20))
             .into_axum_router();
-    let app = api::router(ApiState { sessions, metrics }).merge(grpc);
+    let models = cfg.models.clone().map(|dir| Arc::new(ModelDir::new(dir)));
+    let app = api::router(ApiState {
+        sessions,
+        metrics,
+        auth: Some(auth),
+        models,
+    })
+    .merge(grpc);
     let listener = TcpListener::bind(cfg.listen)
         .await
         .map_err(|e| CloudError::Internal(format!("cannot listen on {}: {e}", cfg.listen)))?;

@@ -10,7 +10,8 @@ use semlink_rgbd::RgbdFrame;
 
 use crate::EdgeResult;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum ColorChoice {
     Jpeg,
     Raw,

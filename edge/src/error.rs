@@ -12,6 +12,12 @@ pub enum EdgeError {
     GaveUp { attempts: u32, last: String },
     #[error("{0}")]
     Config(String),
+    #[error("source: {0}")]
+    Source(String),
+    #[error(transparent)]
+    Convert(#[from] crate::capture::ConvertError),
+    #[error("model: {0}")]
+    Model(String),
 }
 
 pub type EdgeResult<T> = Result<T, EdgeError>;

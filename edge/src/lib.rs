@@ -3,14 +3,20 @@
 //! Data path: [`capture`] (RGB-D sources, recording) → [`encode`] (colour and
 //! depth codecs into wire frames) → [`queue`] (bounded send queue) → [`uplink`]
 //! (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
-//! join them; [`bench`] measures the codecs.
+//! join them; [`agent`] builds all of it from a [`config`], with the encoder
+//! [`model`] fetched and verified first; [`service`] talks to systemd;
+//! [`bench`] measures the codecs.
 
+pub mod agent;
 pub mod bench;
 pub mod capture;
+pub mod config;
 pub mod encode;
 pub mod error;
+pub mod model;
 pub mod pipeline;
 pub mod queue;
+pub mod service;
 pub mod summary;
 pub mod uplink;
 

@@ -1,16 +1,18 @@
 //! `semlink-edge`: stream a recorded or live RGB-D source to the semlink cloud.
 
-use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
-use semlink_edge::capture::{self, DumpSource, Pace, RgbdSource};
-use semlink_edge::encode::{make_color_codec, ColorChoice, FrameEncoder};
-use semlink_edge::pipeline::{self, StreamConfig};
-use semlink_edge::uplink::UplinkConfig;
-use semlink_proto::pb;
+use semlink_edge::agent::{self, RunOptions};
+use semlink_edge::capture::{self, DumpSource, Pace};
+use semlink_edge::config::{self, EdgeConfig, SourceKind};
+use semlink_edge::encode::ColorChoice;
+use semlink_edge::service;
+use semlink_edge::uplink::UplinkStats;
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::tum::TumDump;
 
@@ -23,8 +25,33 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Stream a TUM-layout dump to the cloud.
+    /// Run as configured (the systemd service): `run --config /etc/semlink/edge.toml`.
+    Run {
+        #[arg(long, default_value = "/etc/semlink/edge.toml")]
+        config: PathBuf,
+        #[arg(long)]
+        run_id: Option<u64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stream a TUM-layout dump to the cloud (options as flags, no config file).
     Stream(StreamArgs),
+    /// List the cameras this build can open, and their modes.
+    Probe {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the documented default configuration, or check a configuration file.
+    Config {
+        /// Check this file instead of printing the defaults.
+        #[arg(long)]
+        check: Option<PathBuf>,
+    },
+    /// Fetch and verify the configured encoder model into the cache, then exit.
+    FetchModel {
+        #[arg(long, default_value = "/etc/semlink/edge.toml")]
+        config: PathBuf,
+    },
     /// Bytes and time per frame of every colour and depth codec on a dump.
     Bench {
         #[arg(long)]
@@ -81,8 +108,45 @@ struct StreamArgs {
     /// Channel SNR to encode for, in dB (used by the learned codec).
     #[arg(long, default_value_t = 20.0)]
     snr_db: f32,
+    /// Fetch and verify this encoder model from the cloud before streaming.
+    #[arg(long)]
+    model: Option<String>,
+    /// Where fetched models are kept.
+    #[arg(long, default_value = "/var/lib/semlink-edge/models")]
+    model_cache: PathBuf,
+    /// PEM CA bundle for an https:// cloud.
+    #[arg(long)]
+    ca_file: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+}
+
+impl StreamArgs {
+    fn to_config(&self) -> Result<EdgeConfig> {
+        let mut cfg = EdgeConfig {
+            robot_id: self.robot_id.clone(),
+            ..EdgeConfig::default()
+        };
+        cfg.cloud.url = self.cloud.clone();
+        cfg.cloud.token_credential = String::new();
+        cfg.cloud.token_file = self.token_file.clone();
+        cfg.cloud.ca_file = self.ca_file.clone().unwrap_or_default();
+        cfg.source.kind = SourceKind::Dump;
+        cfg.source.dump = self.dump.clone();
+        cfg.source.pace = self.pace;
+        cfg.source.max_diff_ms = self.max_diff_ms;
+        cfg.encode.codec = self.codec;
+        cfg.encode.jpeg_quality = self.jpeg_quality;
+        cfg.encode.depth_codec = self.depth_codec.name();
+        cfg.encode.snr_db = self.snr_db;
+        cfg.uplink.queue = self.queue;
+        cfg.uplink.window = self.window;
+        cfg.uplink.max_retries = self.max_retries;
+        cfg.model.id = self.model.clone().unwrap_or_default();
+        cfg.model.cache_dir = self.model_cache.clone();
+        cfg.validate().map_err(anyhow::Error::msg)?;
+        Ok(cfg)
+    }
 }
 
 fn main() -> Result<()> {
@@ -93,7 +157,53 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Stream(args) => stream(args),
+        Command::Run {
+            config,
+            run_id,
+            json,
+        } => {
+            let cfg = EdgeConfig::load(&config)?;
+            let token = cfg.read_token()?;
+            run_agent(cfg, token, run_id, json)
+        }
+        Command::Stream(args) => {
+            let cfg = args.to_config()?;
+            let token = config::read_token_file(&args.token_file)?;
+            run_agent(cfg, token, args.run_id, args.json)
+        }
+        Command::Probe { json } => {
+            let report = capture::probe::probe();
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            Ok(())
+        }
+        Command::Config { check: None } => {
+            print!("{}", config::DEFAULT_TOML);
+            Ok(())
+        }
+        Command::Config { check: Some(path) } => {
+            EdgeConfig::load(&path)?;
+            eprintln!("{}: ok", path.display());
+            Ok(())
+        }
+        Command::FetchModel { config } => {
+            let cfg = EdgeConfig::load(&config)?;
+            let token = cfg.read_token()?;
+            let Some(spec) = agent::model_spec(&cfg, &token) else {
+                bail!("{}: no [model] id configured", config.display());
+            };
+            let model = semlink_edge::model::obtain(&spec)?;
+            println!(
+                "{} {} ({})",
+                model.manifest.encoder_sha256,
+                model.encoder_path.display(),
+                model.origin
+            );
+            Ok(())
+        }
         Command::Bench { dump, frames, json } => {
             let dump =
                 TumDump::open(&dump).with_context(|| format!("opening dump {}", dump.display()))?;
@@ -116,64 +226,32 @@ fn main() -> Result<()> {
     }
 }
 
-fn stream(args: StreamArgs) -> Result<()> {
-    let token = read_token(&args.token_file)?;
-    if !(0.0..=1000.0).contains(&args.max_diff_ms) {
-        bail!("--max-diff-ms must be within 0..1000");
-    }
-    let source = DumpSource::open(&args.dump, (args.max_diff_ms * 1e6) as u64, args.pace)
-        .with_context(|| format!("opening dump {}", args.dump.display()))?;
-    if source.dump().is_empty() {
-        bail!("{}: no associated colour/depth pairs", args.dump.display());
-    }
-    let intrinsics = source
-        .intrinsics()
-        .ok_or_else(|| semlink_edge::EdgeError::NoIntrinsics(args.dump.display().to_string()))?;
-    let first = source.dump().load(0)?;
-    let (w, h) = (first.width(), first.height());
-    let color = make_color_codec(args.codec, args.jpeg_quality, w, h)?;
-    let encoder = FrameEncoder::new(color, args.depth_codec, intrinsics, args.snr_db);
-    let run_id = args.run_id.unwrap_or_else(|| {
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(1, |d| d.as_millis() as u64)
-    });
-    let hello = pb::SessionHello {
-        robot_id: args.robot_id.clone(),
-        auth_token: String::new(),
-        capabilities: vec![
-            format!("color:{:?}", args.codec).to_lowercase(),
-            format!("depth:{}", args.depth_codec.name()),
-        ],
-        color_codec: encoder.color_codec() as i32,
-        depth_codec: encoder.depth_codec().id() as i32,
-        model_id: String::new(),
-        model_sha256: Vec::new(),
-        width: w,
-        height: h,
-        run_id,
-    };
-    let cfg = StreamConfig {
-        uplink: UplinkConfig {
-            url: args.cloud.clone(),
-            token,
-            hello,
-            window: args.window,
-            max_retries: args.max_retries,
-            backoff_initial: Duration::from_millis(100),
-            backoff_max: Duration::from_secs(5),
-        },
-        queue_capacity: args.queue,
-        progress: !args.json,
-    };
+fn run_agent(cfg: EdgeConfig, token: String, run_id: Option<u64>, json: bool) -> Result<()> {
+    let url = cfg.cloud.url.clone();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let summary = runtime
-        .block_on(pipeline::stream(Box::new(source), encoder, cfg))
-        .with_context(|| format!("streaming to {}", args.cloud))?;
-    if args.json {
+    let stop = Arc::new(AtomicBool::new(false));
+    let stats = Arc::new(UplinkStats::default());
+    let summary = runtime.block_on(async {
+        let _notifier = service::spawn_notifier(Arc::clone(&stats));
+        tokio::spawn(stop_on_signal(Arc::clone(&stop)));
+        agent::run(
+            cfg,
+            token,
+            RunOptions {
+                progress: !json && !service::under_systemd(),
+                run_id,
+                stop,
+                stats,
+            },
+        )
+        .await
+    });
+    service::stopping();
+    let summary = summary.with_context(|| format!("streaming to {url}"))?;
+    if json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
         print!("{}", summary.table());
@@ -184,12 +262,32 @@ fn stream(args: StreamArgs) -> Result<()> {
     Ok(())
 }
 
-fn read_token(path: &Path) -> Result<String> {
-    let token = std::fs::read_to_string(path)
-        .with_context(|| format!("reading token file {}", path.display()))?;
-    let token = token.trim().to_string();
-    if token.is_empty() {
-        bail!("token file {} is empty", path.display());
+/// SIGTERM (systemd stop) or Ctrl-C: stop reading the source and let the
+/// frames already read go out; a second signal exits at once.
+async fn stop_on_signal(stop: Arc<AtomicBool>) {
+    #[cfg(unix)]
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot watch SIGTERM");
+            return;
+        }
+    };
+    for round in 0..2 {
+        #[cfg(unix)]
+        tokio::select! {
+            _ = term.recv() => {}
+            _ = tokio::signal::ctrl_c() => {}
+        }
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+        if round == 0 {
+            tracing::info!("stopping: sending the frames already read");
+            service::stopping();
+            stop.store(true, Ordering::Relaxed);
+        } else {
+            tracing::warn!("second signal: exiting now");
+            std::process::exit(130);
+        }
     }
-    Ok(token)
 }

@@ -2,7 +2,7 @@
 //! and the async uplink task draining it. Shutdown: the producer closes the
 //! queue at the end of the source; the uplink closes it if the link is refused.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -20,7 +20,14 @@ pub struct StreamConfig {
     pub uplink: UplinkConfig,
     pub queue_capacity: usize,
     pub progress: bool,
+    /// Shared with whoever watches the stream (the systemd watchdog).
+    pub stats: Arc<UplinkStats>,
+    /// Once set, no more frames are read; those read are still sent.
+    pub stop: Arc<AtomicBool>,
 }
+
+/// A source that fails this many frames in a row is taken to be gone.
+const MAX_CONSECUTIVE_SOURCE_ERRORS: u32 = 30;
 
 #[derive(Default)]
 struct ProducerTotals {
@@ -30,6 +37,8 @@ struct ProducerTotals {
     depth_bytes: u64,
     color_ms: f64,
     depth_ms: f64,
+    /// Why the source was given up on, if it was.
+    failed: Option<String>,
 }
 
 pub async fn stream(
@@ -45,16 +54,18 @@ pub async fn stream(
     };
     let queue = Arc::new(SendQueue::<pb::Frame>::new(cfg.queue_capacity, policy));
     let total = source.remaining();
+    let stats = cfg.stats;
     let producer = {
         let queue = Arc::clone(&queue);
+        let stats = Arc::clone(&stats);
+        let stop = cfg.stop;
         std::thread::Builder::new()
             .name("capture-encode".into())
-            .spawn(move || produce(source.as_mut(), &mut encoder, &queue))
+            .spawn(move || produce(source.as_mut(), &mut encoder, &queue, &stats, &stop))
             .map_err(|e| {
                 crate::EdgeError::Config(format!("cannot start the capture thread: {e}"))
             })?
     };
-    let stats = Arc::new(UplinkStats::default());
     let progress = progress_bar(cfg.progress, total, Arc::clone(&stats));
     let run_id = cfg.uplink.hello.run_id;
     let result = uplink::run(Arc::clone(&queue), cfg.uplink, Arc::clone(&stats)).await;
@@ -69,6 +80,9 @@ pub async fn stream(
         .and_then(Result::ok)
         .unwrap_or_default();
     result?;
+    if let Some(why) = totals.failed {
+        return Err(crate::EdgeError::Source(why));
+    }
     let n = totals.read.saturating_sub(totals.skipped).max(1) as f64;
     Ok(StreamSummary {
         run_id,
@@ -92,20 +106,34 @@ fn produce(
     source: &mut dyn RgbdSource,
     encoder: &mut FrameEncoder,
     queue: &SendQueue<pb::Frame>,
+    stats: &UplinkStats,
+    stop: &AtomicBool,
 ) -> ProducerTotals {
     let mut t = ProducerTotals::default();
-    while !queue.is_closed() {
+    let mut errors_in_a_row = 0;
+    while !queue.is_closed() && !stop.load(Ordering::Relaxed) {
         let frame = match source.next_frame() {
             Ok(Some(frame)) => frame,
             Ok(None) => break,
             Err(e) => {
-                // A bad frame in the middle of a source is reported and skipped.
+                // A bad frame in the middle of a source is reported and skipped;
+                // a source that only fails is gone, and the stream ends with why.
                 t.read += 1;
                 t.skipped += 1;
+                errors_in_a_row += 1;
                 tracing::error!(error = %e, "skipping frame");
+                if errors_in_a_row >= MAX_CONSECUTIVE_SOURCE_ERRORS {
+                    t.failed = Some(format!(
+                        "{} failed {errors_in_a_row} frames in a row, last: {e}",
+                        source.describe()
+                    ));
+                    break;
+                }
                 continue;
             }
         };
+        errors_in_a_row = 0;
+        stats.beat();
         t.read += 1;
         match encoder.encode(&frame) {
             Ok((mut wire, timing)) => {

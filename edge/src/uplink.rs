@@ -11,7 +11,7 @@ use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, upl
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::Code;
 
 use crate::queue::SendQueue;
@@ -28,6 +28,8 @@ pub struct UplinkConfig {
     pub max_retries: u32,
     pub backoff_initial: Duration,
     pub backoff_max: Duration,
+    /// PEM CA bundle for an https:// cloud (the webpki roots otherwise).
+    pub ca_file: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Default)]
@@ -37,6 +39,17 @@ pub struct UplinkStats {
     pub duplicate: AtomicU64,
     pub rejected: AtomicU64,
     pub reconnects: AtomicU32,
+    /// Sessions the cloud accepted (systemd READY=1 after the first).
+    pub sessions: AtomicU32,
+    /// Bumped by every sign of life (frame read, ack, connection attempt,
+    /// backoff step): the systemd watchdog is pinged only while it moves.
+    pub heartbeat: AtomicU64,
+}
+
+impl UplinkStats {
+    pub fn beat(&self) {
+        self.heartbeat.fetch_add(1, Ordering::Relaxed);
+    }
 }
 
 /// Why a session ended early.
@@ -59,10 +72,21 @@ pub async fn run(
         })?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true);
+    let endpoint = if cfg.url.starts_with("https://") {
+        endpoint
+            .tls_config(tls_config(&cfg)?)
+            .map_err(|e| EdgeError::Connect {
+                url: cfg.url.clone(),
+                why: format!("TLS: {e}"),
+            })?
+    } else {
+        endpoint
+    };
     let mut failures = 0u32;
     let mut backoff = cfg.backoff_initial;
     let mut first = true;
     loop {
+        stats.beat();
         let outcome = match endpoint.connect().await {
             Ok(channel) => {
                 if !first {
@@ -85,11 +109,31 @@ pub async fn run(
                     });
                 }
                 tracing::warn!(%why, retry_in_ms = backoff.as_millis() as u64, "uplink broken, reconnecting");
-                tokio::time::sleep(backoff).await;
+                // In steps, so that a long wait still shows the watchdog we are alive.
+                let mut left = backoff;
+                while !left.is_zero() {
+                    let step = left.min(Duration::from_secs(1));
+                    tokio::time::sleep(step).await;
+                    left -= step;
+                    stats.beat();
+                }
                 backoff = (backoff * 2).min(cfg.backoff_max);
             }
         }
     }
+}
+
+fn tls_config(cfg: &UplinkConfig) -> EdgeResult<ClientTlsConfig> {
+    let tls = ClientTlsConfig::new();
+    Ok(match &cfg.ca_file {
+        Some(path) => {
+            let pem = std::fs::read(path).map_err(|e| {
+                EdgeError::Config(format!("reading CA file {}: {e}", path.display()))
+            })?;
+            tls.ca_certificate(Certificate::from_pem(pem))
+        }
+        None => tls.with_webpki_roots(),
+    })
 }
 
 async fn session(
@@ -128,6 +172,8 @@ async fn session(
     };
     tracing::info!(session = %accepted.session_id, last_sequence = accepted.last_sequence, "session accepted");
     *failures = 0;
+    stats.sessions.fetch_add(1, Ordering::Relaxed);
+    stats.beat();
 
     let mut in_flight: BTreeMap<u64, pb::Frame> = BTreeMap::new();
     let result = pump(
@@ -196,6 +242,7 @@ async fn pump(
 }
 
 fn on_ack(ack: &pb::FrameAck, stats: &UplinkStats, in_flight: &mut BTreeMap<u64, pb::Frame>) {
+    stats.beat();
     if in_flight.remove(&ack.sequence).is_none() {
         tracing::debug!(seq = ack.sequence, "ack for a frame not in flight");
         return;

@@ -2,8 +2,10 @@
 //!
 //! - [`pb`]: the generated protobuf messages and the `Uplink` gRPC service.
 //! - [`convert`]: checked conversions from wire messages into domain values.
+//! - [`manifest`]: the model manifest both ends check a model against.
 
 pub mod convert;
+pub mod manifest;
 
 /// Generated protobuf types (prost) and gRPC stubs (tonic), package `semlink.v1`.
 #[allow(clippy::all, clippy::pedantic, missing_docs)]

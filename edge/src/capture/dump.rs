@@ -1,53 +1,38 @@
-//! RGB-D sources. A source yields associated frames; recorded ones can be paced
-//! at their recorded rate (to behave like a live camera) or read flat out.
+//! A recorded TUM-layout dump as a source.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use semlink_proto::Intrinsics;
-use semlink_rgbd::tum::{TumDump, TumDumpWriter};
+use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::RgbdFrame;
 
+use super::{Pace, RgbdSource};
 use crate::EdgeResult;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Pace {
-    /// Replay at the recorded frame rate, as a live camera would deliver.
-    Recorded,
-    /// As fast as the pipeline takes frames.
-    Fast,
-}
-
-pub trait RgbdSource: Send {
-    fn describe(&self) -> String;
-
-    fn intrinsics(&self) -> Option<Intrinsics>;
-
-    /// Frames still to come, when known.
-    fn remaining(&self) -> Option<usize>;
-
-    /// A live source cannot wait for a slow link: its frames are dropped instead.
-    fn is_live(&self) -> bool;
-
-    /// `Ok(None)` at the end of the source.
-    fn next_frame(&mut self) -> EdgeResult<Option<RgbdFrame>>;
-}
-
-/// A recorded TUM-layout dump.
 pub struct DumpSource {
     dump: TumDump,
     next: usize,
     pace: Pace,
     clock: Option<(Instant, u64)>,
+    size: Option<(u32, u32)>,
 }
 
 impl DumpSource {
     pub fn open(dir: &Path, max_diff_ns: u64, pace: Pace) -> EdgeResult<Self> {
+        let dump = TumDump::open_with_max_diff(dir, max_diff_ns)?;
+        let size = if dump.is_empty() {
+            None
+        } else {
+            let first = dump.load(0)?;
+            Some((first.width(), first.height()))
+        };
         Ok(Self {
-            dump: TumDump::open_with_max_diff(dir, max_diff_ns)?,
+            dump,
             next: 0,
             pace,
             clock: None,
+            size,
         })
     }
 
@@ -63,6 +48,10 @@ impl RgbdSource for DumpSource {
 
     fn intrinsics(&self) -> Option<Intrinsics> {
         self.dump.intrinsics().cloned()
+    }
+
+    fn frame_size(&self) -> Option<(u32, u32)> {
+        self.size
     }
 
     fn remaining(&self) -> Option<usize> {
@@ -90,18 +79,4 @@ impl RgbdSource for DumpSource {
         }
         Ok(Some(frame))
     }
-}
-
-/// Records any source to a TUM-layout dump (lossless PNGs). Returns the frame count.
-pub fn record(source: &mut dyn RgbdSource, out: &Path) -> EdgeResult<usize> {
-    let k = source.intrinsics();
-    let mut writer = TumDumpWriter::create(
-        out,
-        k.as_ref(),
-        &format!("semlink-edge record: {}", source.describe()),
-    )?;
-    while let Some(frame) = source.next_frame()? {
-        writer.write(&frame)?;
-    }
-    Ok(writer.frames_written())
 }
