@@ -171,6 +171,11 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(1, |d| d.as_millis() as u64)
     });
+    // The cloud refuses a model announced beside a classical colour codec: the
+    // model goes into the hello only when the colour codec runs it.
+    let announced = model
+        .as_ref()
+        .filter(|_| encoder.color_codec() == pb::ColorCodec::LearnedVq);
     let hello = pb::SessionHello {
         robot_id: cfg.robot_id.clone(),
         auth_token: String::new(),
@@ -181,14 +186,10 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
         ],
         color_codec: encoder.color_codec() as i32,
         depth_codec: encoder.depth_codec().id() as i32,
-        model_id: model
-            .as_ref()
+        model_id: announced
             .map(|m| m.manifest.model_id.clone())
             .unwrap_or_default(),
-        model_sha256: model
-            .as_ref()
-            .map(LocalModel::sha256_bytes)
-            .unwrap_or_default(),
+        model_sha256: announced.map(LocalModel::sha256_bytes).unwrap_or_default(),
         width: w,
         height: h,
         run_id,

@@ -63,10 +63,16 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Record a source to a TUM-layout dump (lossless PNGs).
+    /// Record a source to a TUM-layout dump (lossless PNGs): a dump, or the
+    /// source of a config file (a camera, an .oni recording).
     Record {
+        #[arg(long, conflicts_with = "config", required_unless_present = "config")]
+        dump: Option<PathBuf>,
         #[arg(long)]
-        dump: PathBuf,
+        config: Option<PathBuf>,
+        /// Stop after this many frames (a live camera never ends by itself).
+        #[arg(long)]
+        frames: Option<usize>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -155,6 +161,8 @@ fn main() -> Result<()> {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        // No colour codes in the journal or in a log file.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
         Command::Run {
@@ -215,10 +223,22 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
-        Command::Record { dump, out } => {
-            let mut source =
-                DumpSource::open(&dump, semlink_rgbd::tum::DEFAULT_MAX_DIFF_NS, Pace::Fast)?;
-            let n = capture::record(&mut source, &out)
+        Command::Record {
+            dump,
+            config,
+            frames,
+            out,
+        } => {
+            let mut source: Box<dyn capture::RgbdSource> = match (dump, config) {
+                (Some(dump), _) => Box::new(DumpSource::open(
+                    &dump,
+                    semlink_rgbd::tum::DEFAULT_MAX_DIFF_NS,
+                    Pace::Fast,
+                )?),
+                (None, Some(config)) => agent::open_source(&EdgeConfig::load(&config)?.source)?,
+                (None, None) => bail!("give --dump or --config"),
+            };
+            let n = capture::record(source.as_mut(), frames, &out)
                 .with_context(|| format!("recording to {}", out.display()))?;
             eprintln!("recorded {n} frames to {}", out.display());
             Ok(())

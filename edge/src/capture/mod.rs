@@ -58,15 +58,19 @@ pub trait RgbdSource: Send {
     fn next_frame(&mut self) -> EdgeResult<Option<RgbdFrame>>;
 }
 
-/// Records any source to a TUM-layout dump (lossless PNGs). Returns the frame count.
-pub fn record(source: &mut dyn RgbdSource, out: &Path) -> EdgeResult<usize> {
+/// Records any source to a TUM-layout dump (lossless PNGs), at most `limit`
+/// frames. Returns the frame count.
+pub fn record(source: &mut dyn RgbdSource, limit: Option<usize>, out: &Path) -> EdgeResult<usize> {
     let k = source.intrinsics();
     let mut writer = TumDumpWriter::create(
         out,
         k.as_ref(),
         &format!("semlink-edge record: {}", source.describe()),
     )?;
-    while let Some(frame) = source.next_frame()? {
+    while limit.is_none_or(|n| writer.frames_written() < n) {
+        let Some(frame) = source.next_frame()? else {
+            break;
+        };
         writer.write(&frame)?;
     }
     Ok(writer.frames_written())

@@ -61,6 +61,10 @@ pub struct Cloud {
 
 impl Cloud {
     pub fn start(work: &Path) -> Self {
+        Self::start_with(work, &[])
+    }
+
+    pub fn start_with(work: &Path, extra: &[&str]) -> Self {
         let port = TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .expect("free port")
@@ -72,6 +76,7 @@ impl Cloud {
             .arg(&out)
             .arg("--token-file")
             .arg(token_file(work))
+            .args(extra)
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()

@@ -1,0 +1,135 @@
+//! The robot's binary: the static aarch64 build (`cross/build-edge.sh`) run
+//! under `qemu-aarch64-static` against a local cloud process, so that the
+//! cross build cannot rot. `scripts/test` builds it and sets
+//! `SEMLINK_REQUIRE_AARCH64=1`, which turns a missing binary or qemu into a
+//! failure instead of a skip.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use common::{fixture, token_file, Cloud};
+
+fn required() -> bool {
+    std::env::var_os("SEMLINK_REQUIRE_AARCH64").is_some_and(|v| v == "1")
+}
+
+fn aarch64_binary() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("SEMLINK_EDGE_AARCH64").map(PathBuf::from),
+        Some(common::repo_root().join("target/aarch64-unknown-linux-musl/release/semlink-edge")),
+    ];
+    candidates.into_iter().flatten().find(|p| p.is_file())
+}
+
+fn qemu() -> Option<PathBuf> {
+    std::env::var_os("PATH")
+        .into_iter()
+        .flat_map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+        .map(|d| d.join("qemu-aarch64-static"))
+        .find(|p| p.is_file())
+}
+
+fn setup() -> Option<(PathBuf, PathBuf)> {
+    match (aarch64_binary(), qemu()) {
+        (Some(b), Some(q)) => Some((b, q)),
+        (b, q) => {
+            let why = format!(
+                "aarch64 binary {}, qemu-aarch64-static {} (run cross/build-edge.sh)",
+                if b.is_some() { "found" } else { "missing" },
+                if q.is_some() { "found" } else { "missing" }
+            );
+            assert!(!required(), "SEMLINK_REQUIRE_AARCH64=1 but {why}");
+            eprintln!("SKIPPED: {why}");
+            None
+        }
+    }
+}
+
+/// A Cortex-A57, the TX2's big core.
+fn under_qemu(qemu: &PathBuf, bin: &PathBuf, args: &[&str]) -> std::process::Output {
+    Command::new(qemu)
+        .args(["-cpu", "cortex-a57"])
+        .arg(bin)
+        .args(args)
+        .output()
+        .expect("run qemu-aarch64-static")
+}
+
+#[test]
+fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
+    let Some((bin, qemu)) = setup() else {
+        return;
+    };
+    let file = Command::new("file").arg("-b").arg(&bin).output();
+    if let Ok(file) = file {
+        let info = String::from_utf8_lossy(&file.stdout);
+        assert!(info.contains("ARM aarch64"), "{info}");
+        assert!(info.contains("statically linked"), "{info}");
+    }
+    let work = tempfile::tempdir().expect("tempdir");
+    let mut cloud = Cloud::start(work.path());
+    let token = token_file(work.path());
+    let out = under_qemu(
+        &qemu,
+        &bin,
+        &[
+            "stream",
+            "--dump",
+            fixture().to_str().expect("utf-8"),
+            "--cloud",
+            &cloud.url(),
+            "--token-file",
+            token.to_str().expect("utf-8"),
+            "--pace",
+            "fast",
+            "--robot-id",
+            "tx2",
+            "--run-id",
+            "64",
+            "--json",
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "aarch64 edge failed: {}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary JSON");
+    assert_eq!(s["frames_acked"], 5, "{s}");
+    assert_eq!(s["frames_rejected"], 0, "{s}");
+    cloud.assert_alive();
+    // What the robot sent is what the cloud wrote, depth bit-exact.
+    let written =
+        semlink_rgbd::tum::TumDump::open(cloud.out.join("tx2/run-64")).expect("cloud dump");
+    let sent = semlink_rgbd::tum::TumDump::open(fixture()).expect("fixture");
+    assert_eq!(written.len(), sent.len());
+    for i in 0..sent.len() {
+        let (a, b) = (
+            sent.load(i).expect("frame"),
+            written.load(i).expect("frame"),
+        );
+        assert_eq!(a.depth, b.depth, "frame {i}");
+    }
+    // For the record: encode cost on an emulated Cortex-A57 (qemu is slower than the real core).
+    let bench = under_qemu(
+        &qemu,
+        &bin,
+        &[
+            "bench",
+            "--dump",
+            fixture().to_str().expect("utf-8"),
+            "--json",
+        ],
+    );
+    assert!(bench.status.success());
+    let b: serde_json::Value = serde_json::from_slice(&bench.stdout).expect("bench JSON");
+    eprintln!(
+        "aarch64 under qemu: jpeg-q90 encode {:.1} ms, palette-rc encode {:.1} ms per 640x480 frame; binary {} bytes",
+        b["color"]["jpeg-q90"]["encode_ms"].as_f64().unwrap_or(f64::NAN),
+        b["depth"]["palette-rc"]["encode_ms"].as_f64().unwrap_or(f64::NAN),
+        std::fs::metadata(&bin).map(|m| m.len()).unwrap_or(0)
+    );
+}
