@@ -158,7 +158,7 @@ fn bad_config_files_are_named_not_panicked_on() {
 /// The 5 fixture frames repeated to `n` frames at 30 Hz (for a stream that
 /// lasts long enough to be stopped half-way).
 fn long_dump(dir: &Path, n: usize) -> PathBuf {
-    let src = TumDump::open(&fixture()).expect("fixture");
+    let src = TumDump::open(fixture()).expect("fixture");
     let out = dir.join("long");
     let mut w = TumDumpWriter::create(&out, src.intrinsics(), "repeated fixture").expect("writer");
     for i in 0..n {

@@ -137,11 +137,11 @@ pub fn stream(cloud: &Cloud, dump: &Path, token: &Path, run_id: u64) -> Output {
     edge(&[
         "stream",
         "--dump",
-        dump.to_str().unwrap(),
+        dump.to_str().expect("utf-8 path"),
         "--cloud",
         &cloud.url(),
         "--token-file",
-        token.to_str().unwrap(),
+        token.to_str().expect("utf-8 path"),
         "--codec",
         "jpeg",
         "--pace",
