@@ -121,6 +121,7 @@ pub fn model_spec(cfg: &EdgeConfig, token: &str) -> Option<ModelSpec> {
         cache_dir: cfg.model.cache_dir.clone(),
         token: token.to_string(),
         ca_file: non_empty(&cfg.cloud.ca_file),
+        local_manifest: non_empty(&cfg.model.file),
     })
 }
 

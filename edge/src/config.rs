@@ -80,6 +80,7 @@ pub struct ModelConfig {
     pub id: String,
     pub sha256: String,
     pub url: String,
+    pub file: PathBuf,
     pub cache_dir: PathBuf,
 }
 
@@ -153,6 +154,7 @@ impl Default for ModelConfig {
             id: String::new(),
             sha256: String::new(),
             url: String::new(),
+            file: PathBuf::new(),
             cache_dir: "/var/lib/semlink-edge/models".into(),
         }
     }
@@ -194,6 +196,11 @@ impl EdgeConfig {
         }
         if self.source.kind == SourceKind::Dump && self.source.dump.as_os_str().is_empty() {
             return Err("source.kind = \"dump\" needs source.dump (a TUM-layout directory)".into());
+        }
+        if self.model.id.is_empty()
+            && (!self.model.file.as_os_str().is_empty() || !self.model.sha256.is_empty())
+        {
+            return Err("model.file and model.sha256 need model.id".into());
         }
         if !self.model.sha256.is_empty()
             && (self.model.sha256.len() != 64

@@ -26,6 +26,8 @@ pub struct ModelSpec {
     pub cache_dir: PathBuf,
     pub token: String,
     pub ca_file: Option<PathBuf>,
+    /// A local `manifest.json` (beside its encoder file) instead of the cloud.
+    pub local_manifest: Option<PathBuf>,
 }
 
 /// A verified model on local disk.
@@ -33,7 +35,7 @@ pub struct ModelSpec {
 pub struct LocalModel {
     pub manifest: ModelManifest,
     pub encoder_path: PathBuf,
-    /// Where it came from this time: `"cloud"` or `"cache"`.
+    /// Where it came from this time: `"cloud"`, `"cache"` or `"file"`.
     pub origin: &'static str,
 }
 
@@ -54,6 +56,9 @@ pub fn obtain(spec: &ModelSpec) -> EdgeResult<LocalModel> {
             "model id {:?} is not a plain name",
             spec.id
         )));
+    }
+    if let Some(manifest) = &spec.local_manifest {
+        return local(spec, manifest).map_err(|why| model_err(format!("model {}: {why}", spec.id)));
     }
     let dir = spec.cache_dir.join(&spec.id);
     match fetch(spec, &dir) {
@@ -91,8 +96,28 @@ fn check_pin(spec: &ModelSpec, manifest: &ModelManifest) -> Result<(), String> {
     Ok(())
 }
 
+/// A model installed by hand: the manifest and the encoder file beside it.
+fn local(spec: &ModelSpec, manifest_path: &Path) -> Result<LocalModel, String> {
+    let dir = manifest_path.parent().unwrap_or(Path::new("."));
+    verified(
+        spec,
+        ModelManifest::load(manifest_path).map_err(|e| e.to_string())?,
+        dir,
+        "file",
+    )
+}
+
 fn cached(spec: &ModelSpec, dir: &Path) -> Result<LocalModel, String> {
     let manifest = ModelManifest::load(&dir.join("manifest.json")).map_err(|e| e.to_string())?;
+    verified(spec, manifest, dir, "cache")
+}
+
+fn verified(
+    spec: &ModelSpec,
+    manifest: ModelManifest,
+    dir: &Path,
+    origin: &'static str,
+) -> Result<LocalModel, String> {
     check_pin(spec, &manifest)?;
     let path = dir.join(&manifest.encoder_file);
     let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -107,7 +132,7 @@ fn cached(spec: &ModelSpec, dir: &Path) -> Result<LocalModel, String> {
     Ok(LocalModel {
         manifest,
         encoder_path: path,
-        origin: "cache",
+        origin,
     })
 }
 
@@ -234,6 +259,7 @@ mod tests {
             cache_dir: dir.to_path_buf(),
             token: "t".into(),
             ca_file: None,
+            local_manifest: None,
         }
     }
 
@@ -256,6 +282,22 @@ mod tests {
         let other = "0".repeat(64);
         let err = obtain(&spec(dir.path(), &other)).expect_err("pin mismatch");
         assert!(err.to_string().contains(&other), "{err}");
+    }
+
+    #[test]
+    fn a_local_model_file_is_checked_like_a_fetched_one() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let m = seed(dir.path(), b"weights");
+        let mut s = spec(dir.path(), "");
+        s.local_manifest = Some(dir.path().join("m1/manifest.json"));
+        let model = obtain(&s).expect("local model");
+        assert_eq!((model.origin, &model.manifest), ("file", &m));
+        s.pin_sha256 = "1".repeat(64);
+        assert!(obtain(&s).is_err());
+        s.pin_sha256 = String::new();
+        std::fs::write(dir.path().join("m1/encoder.onnx"), b"other").expect("write");
+        let err = obtain(&s).expect_err("mismatch");
+        assert!(err.to_string().contains("does not match"), "{err}");
     }
 
     #[test]
