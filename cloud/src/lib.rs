@@ -12,6 +12,7 @@ pub mod auth;
 pub mod decode;
 pub mod error;
 pub mod ingest;
+pub mod localize;
 pub mod metrics;
 pub mod models;
 pub mod pipeline;

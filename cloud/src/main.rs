@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
+use semlink_cloud::localize::offline::{track_dump, TrackCodec};
+use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
 use semlink_cloud::server::{serve, ServerConfig};
 
 #[derive(Parser)]
@@ -34,6 +36,41 @@ enum Command {
         #[arg(long)]
         models: Option<PathBuf>,
     },
+    /// Track a recorded dump offline (through a colour codec) and write the trajectory.
+    Track {
+        #[arg(long)]
+        dump: PathBuf,
+        #[arg(long, value_enum, default_value = "raw")]
+        codec: TrackCodec,
+        #[arg(long, default_value_t = 90)]
+        jpeg_quality: u8,
+        /// Only the first N frames.
+        #[arg(long)]
+        frames: Option<usize>,
+        /// The trajectory, as a TUM file (camera to world).
+        #[arg(long)]
+        out: PathBuf,
+        /// Track without loop closure (odometry only), for comparison.
+        #[arg(long)]
+        no_loop_closure: bool,
+        /// Also refine every PnP pose by ICP on the depth images.
+        #[arg(long)]
+        icp_refine: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// ATE and RPE of a trajectory against ground truth (TUM files).
+    EvalTrajectory {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        est: PathBuf,
+        /// Timestamp matching bound in ms.
+        #[arg(long, default_value_t = 20.0)]
+        max_diff_ms: f64,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -46,6 +83,58 @@ fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
+        Command::Track {
+            dump,
+            codec,
+            jpeg_quality,
+            frames,
+            out,
+            no_loop_closure,
+            icp_refine,
+            json,
+        } => {
+            let cfg = TrackerConfig {
+                loop_closure: !no_loop_closure,
+                icp_refine,
+                ..TrackerConfig::default()
+            };
+            let report = track_dump(&dump, codec, jpeg_quality, frames, &out, !json, cfg)
+                .with_context(|| format!("tracking {}", dump.display()))?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", report.table());
+                eprintln!("trajectory written to {}", out.display());
+            }
+            Ok(())
+        }
+        Command::EvalTrajectory {
+            gt,
+            est,
+            max_diff_ms,
+            json,
+        } => {
+            if !(0.0..=1000.0).contains(&max_diff_ms) {
+                bail!("--max-diff-ms must be within 0..1000");
+            }
+            let g = read_tum(&gt).with_context(|| format!("reading {}", gt.display()))?;
+            let e = read_tum(&est).with_context(|| format!("reading {}", est.display()))?;
+            let err = evaluate(&g, &e, (max_diff_ms * 1e6) as u64);
+            if err.matched < 2 {
+                bail!(
+                    "only {} poses of {} match {} within {max_diff_ms} ms",
+                    err.matched,
+                    est.display(),
+                    gt.display()
+                );
+            }
+            if json {
+                println!("{}", serde_json::to_string(&err)?);
+            } else {
+                print!("{}", err.table());
+            }
+            Ok(())
+        }
         Command::Serve {
             listen,
             token_file,

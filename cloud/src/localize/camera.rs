@@ -1,0 +1,116 @@
+//! The pinhole camera with Brown–Conrady distortion (OpenCV's k1 k2 p1 p2 k3
+//! order, as in the frame header), and depth back-projection.
+
+use nalgebra::{Point2, Point3};
+use semlink_proto::Intrinsics;
+
+#[derive(Debug, Clone)]
+pub struct Camera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// k1 k2 p1 p2 k3 (zeros when the header has none).
+    pub dist: [f64; 5],
+    /// Depth units per metre.
+    pub depth_scale: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Camera {
+    pub fn new(k: &Intrinsics, width: u32, height: u32) -> Self {
+        let mut dist = [0.0; 5];
+        for (d, v) in dist.iter_mut().zip(&k.distortion) {
+            *d = *v;
+        }
+        Self {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            dist,
+            depth_scale: if k.depth_scale > 0.0 {
+                k.depth_scale
+            } else {
+                5000.0
+            },
+            width,
+            height,
+        }
+    }
+
+    pub fn has_distortion(&self) -> bool {
+        self.dist.iter().any(|d| *d != 0.0)
+    }
+
+    /// Normalized coordinates → distorted normalized coordinates.
+    pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let [k1, k2, p1, p2, k3] = self.dist;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        (
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+        )
+    }
+
+    /// Distorted pixel → normalized undistorted coordinates (fixed-point
+    /// iteration, as OpenCV's `undistortPoints` does).
+    pub fn undistort_normalized(&self, u: f64, v: f64) -> (f64, f64) {
+        let xd = (u - self.cx) / self.fx;
+        let yd = (v - self.cy) / self.fy;
+        if !self.has_distortion() {
+            return (xd, yd);
+        }
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..20 {
+            let (dx, dy) = self.distort(x, y);
+            x -= dx - xd;
+            y -= dy - yd;
+        }
+        (x, y)
+    }
+
+    /// A point in the camera frame → its (distorted) pixel, if in front.
+    pub fn project(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
+        if p.z <= 1e-6 {
+            return None;
+        }
+        let (xd, yd) = self.distort(p.x / p.z, p.y / p.z);
+        Some(Point2::new(self.fx * xd + self.cx, self.fy * yd + self.cy))
+    }
+
+    /// Pixel + raw depth value → point in the camera frame (metres).
+    pub fn backproject(&self, u: f64, v: f64, raw_depth: u16) -> Option<Point3<f64>> {
+        if raw_depth == 0 {
+            return None;
+        }
+        let z = f64::from(raw_depth) / self.depth_scale;
+        let (x, y) = self.undistort_normalized(u, v);
+        Some(Point3::new(x * z, y * z, z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backprojection_inverts_projection_with_distortion() {
+        let mut k = Intrinsics::tum_freiburg1();
+        k.depth_scale = 5000.0;
+        let cam = Camera::new(&k, 640, 480);
+        assert!(cam.has_distortion());
+        for (u, v) in [(10.0, 12.0), (320.0, 240.0), (600.0, 470.0)] {
+            let p = cam.backproject(u, v, 7500).expect("depth");
+            assert!((p.z - 1.5).abs() < 1e-12);
+            let px = cam.project(&p).expect("in front");
+            assert!(
+                (px.x - u).abs() < 1e-3 && (px.y - v).abs() < 1e-3,
+                "{px:?} vs {u},{v}"
+            );
+        }
+        assert!(cam.backproject(1.0, 1.0, 0).is_none());
+    }
+}

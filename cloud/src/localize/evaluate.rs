@@ -1,0 +1,247 @@
+//! Trajectory error as TUM's `evaluate_ate.py` / `evaluate_rpe.py` and `evo`
+//! compute it: timestamps matched within a bound (each pose of the shorter
+//! trajectory to the nearest of the longer, as `evo`), ATE after a rigid
+//! Horn/Umeyama alignment (no scale), RPE between consecutive matched poses
+//! (per frame) and between poses one second apart (per second).
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use super::trajectory::StampedPose;
+
+/// TUM's `associate.py` / `evaluate_ate.py` default.
+pub const DEFAULT_MAX_DIFF_NS: u64 = 20_000_000;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectoryError {
+    /// Pose pairs matched by timestamp.
+    pub matched: usize,
+    pub ate_rmse_m: f64,
+    pub ate_mean_m: f64,
+    pub ate_median_m: f64,
+    pub ate_max_m: f64,
+    /// RMSE over consecutive matched poses.
+    pub rpe_trans_m: f64,
+    pub rpe_rot_deg: f64,
+    /// RMSE over pose pairs one second apart (TUM's `evaluate_rpe.py` default).
+    pub rpe_trans_m_per_s: f64,
+    pub rpe_rot_deg_per_s: f64,
+}
+
+/// Pairs `(gt index, est index)`.
+pub fn associate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Vec<(usize, usize)> {
+    let nearest = |stamps: &[StampedPose], t: u64| -> Option<(usize, u64)> {
+        let i = stamps.partition_point(|p| p.stamp_ns < t);
+        [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter(|&j| j < stamps.len())
+            .map(|j| (j, stamps[j].stamp_ns.abs_diff(t)))
+            .min_by_key(|&(_, d)| d)
+    };
+    let (short, long, flip) = if est.len() <= gt.len() {
+        (est, gt, true)
+    } else {
+        (gt, est, false)
+    };
+    short
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let (j, d) = nearest(long, p.stamp_ns)?;
+            (d <= max_diff_ns).then_some(if flip { (j, i) } else { (i, j) })
+        })
+        .collect()
+}
+
+/// The rigid transform that best maps `from` onto `to` (Umeyama 1991, no scale).
+pub fn align_rigid(from: &[Point3<f64>], to: &[Point3<f64>]) -> Isometry3<f64> {
+    let n = from.len().max(1) as f64;
+    let mu_f = from.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let mu_t = to.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for (f, t) in from.iter().zip(to) {
+        cov += (t.coords - mu_t) * (f.coords - mu_f).transpose();
+    }
+    cov /= n;
+    let svd = cov.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Isometry3::identity();
+    };
+    let mut s = Matrix3::identity();
+    if (u.determinant() * v_t.determinant()) < 0.0 {
+        s[(2, 2)] = -1.0;
+    }
+    let r = u * s * v_t;
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let t = mu_t - rot * mu_f;
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+fn rmse(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+fn relative_errors(
+    gt: &[Isometry3<f64>],
+    est: &[Isometry3<f64>],
+    pairs: &[(usize, usize)],
+) -> (f64, f64) {
+    let mut trans = Vec::with_capacity(pairs.len());
+    let mut rot = Vec::with_capacity(pairs.len());
+    for &(i, j) in pairs {
+        let dg = gt[i].inverse() * gt[j];
+        let de = est[i].inverse() * est[j];
+        let e = dg.inverse() * de;
+        trans.push(e.translation.vector.norm());
+        rot.push(e.rotation.angle().to_degrees());
+    }
+    (rmse(&trans), rmse(&rot))
+}
+
+pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> TrajectoryError {
+    let pairs = associate(gt, est, max_diff_ns);
+    let g: Vec<Isometry3<f64>> = pairs.iter().map(|&(i, _)| gt[i].pose).collect();
+    let e: Vec<Isometry3<f64>> = pairs.iter().map(|&(_, j)| est[j].pose).collect();
+    let stamps: Vec<u64> = pairs.iter().map(|&(i, _)| gt[i].stamp_ns).collect();
+    let pg: Vec<Point3<f64>> = g
+        .iter()
+        .map(|p| Point3::from(p.translation.vector))
+        .collect();
+    let pe: Vec<Point3<f64>> = e
+        .iter()
+        .map(|p| Point3::from(p.translation.vector))
+        .collect();
+    let align = align_rigid(&pe, &pg);
+    let mut ate: Vec<f64> = pe
+        .iter()
+        .zip(&pg)
+        .map(|(p, q)| (align * p - q).norm())
+        .collect();
+    let ate_rmse = rmse(&ate);
+    let ate_mean = if ate.is_empty() {
+        f64::NAN
+    } else {
+        ate.iter().sum::<f64>() / ate.len() as f64
+    };
+    ate.sort_by(f64::total_cmp);
+    let ate_median = ate.get(ate.len() / 2).copied().unwrap_or(f64::NAN);
+    let ate_max = ate.last().copied().unwrap_or(f64::NAN);
+    let per_frame: Vec<(usize, usize)> = (1..g.len()).map(|k| (k - 1, k)).collect();
+    let (rpe_t, rpe_r) = relative_errors(&g, &e, &per_frame);
+    // Each pose with the first one at least a second later, as evaluate_rpe.py.
+    let per_second: Vec<(usize, usize)> = (0..stamps.len())
+        .filter_map(|i| {
+            let j = stamps.partition_point(|&t| t < stamps[i] + 1_000_000_000);
+            (j < stamps.len()).then_some((i, j))
+        })
+        .collect();
+    let (rpe_ts, rpe_rs) = relative_errors(&g, &e, &per_second);
+    TrajectoryError {
+        matched: pairs.len(),
+        ate_rmse_m: ate_rmse,
+        ate_mean_m: ate_mean,
+        ate_median_m: ate_median,
+        ate_max_m: ate_max,
+        rpe_trans_m: rpe_t,
+        rpe_rot_deg: rpe_r,
+        rpe_trans_m_per_s: rpe_ts,
+        rpe_rot_deg_per_s: rpe_rs,
+    }
+}
+
+impl TrajectoryError {
+    pub fn table(&self) -> String {
+        format!(
+            "matched poses      {}\n\
+             ATE RMSE           {:.4} m  (mean {:.4}, median {:.4}, max {:.4})\n\
+             RPE per frame      {:.4} m  {:.3} deg  (RMSE)\n\
+             RPE per second     {:.4} m  {:.3} deg  (RMSE)\n",
+            self.matched,
+            self.ate_rmse_m,
+            self.ate_mean_m,
+            self.ate_median_m,
+            self.ate_max_m,
+            self.rpe_trans_m,
+            self.rpe_rot_deg,
+            self.rpe_trans_m_per_s,
+            self.rpe_rot_deg_per_s
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn traj(
+        n: usize,
+        dt_ns: u64,
+        offset_ns: u64,
+        f: impl Fn(f64) -> Isometry3<f64>,
+    ) -> Vec<StampedPose> {
+        (0..n)
+            .map(|i| StampedPose {
+                stamp_ns: 1_000_000_000_000 + offset_ns + i as u64 * dt_ns,
+                pose: f(i as f64 * dt_ns as f64 * 1e-9),
+            })
+            .collect()
+    }
+
+    fn path(t: f64) -> Isometry3<f64> {
+        Isometry3::new(
+            Vector3::new(t.sin(), 0.5 * t, (2.0 * t).cos()),
+            Vector3::new(0.2 * t, 0.1 * t.cos(), -0.3 * t),
+        )
+    }
+
+    #[test]
+    fn a_rigidly_moved_copy_has_zero_error() {
+        let gt = traj(300, 10_000_000, 0, path);
+        let world = Isometry3::new(Vector3::new(3.0, -1.0, 2.0), Vector3::new(0.3, -1.1, 0.4));
+        let est: Vec<StampedPose> = traj(90, 33_333_333, 4_000_000, path)
+            .into_iter()
+            .map(|p| StampedPose {
+                pose: world * p.pose,
+                ..p
+            })
+            .collect();
+        let e = evaluate(&gt, &est, DEFAULT_MAX_DIFF_NS);
+        assert_eq!(e.matched, 90);
+        // The stamps differ by up to 5 ms on a moving path: small, not zero.
+        assert!(e.ate_rmse_m < 0.01, "{e:?}");
+        let exact = evaluate(&gt, &gt, DEFAULT_MAX_DIFF_NS);
+        assert!(exact.ate_rmse_m < 1e-9 && exact.rpe_trans_m < 1e-9 && exact.rpe_rot_deg < 1e-6);
+    }
+
+    #[test]
+    fn known_offsets_give_known_errors() {
+        let gt = traj(100, 33_333_333, 0, path);
+        // A constant 1 cm offset along the camera's x: ATE ≈ 1 cm after
+        // alignment cannot remove a body-frame offset on a rotating path.
+        let est: Vec<StampedPose> = gt
+            .iter()
+            .enumerate()
+            .map(|(i, p)| StampedPose {
+                pose: p.pose * Translation3::new(if i % 2 == 0 { 0.01 } else { -0.01 }, 0.0, 0.0),
+                ..*p
+            })
+            .collect();
+        let e = evaluate(&gt, &est, DEFAULT_MAX_DIFF_NS);
+        // Alternating ±1 cm: consecutive relative error is about 2 cm every
+        // frame (not exactly: the body frame turns between frames).
+        assert!((e.rpe_trans_m - 0.02).abs() < 1e-4, "{e:?}");
+        assert!(e.ate_rmse_m > 0.008 && e.ate_rmse_m < 0.0101, "{e:?}");
+        assert!(e.rpe_rot_deg < 1e-6);
+    }
+
+    #[test]
+    fn far_apart_stamps_do_not_match() {
+        let gt = traj(10, 100_000_000, 0, path);
+        let est = traj(10, 100_000_000, 50_000_000, path);
+        assert_eq!(associate(&gt, &est, DEFAULT_MAX_DIFF_NS).len(), 0);
+    }
+}

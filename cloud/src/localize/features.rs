@@ -1,0 +1,185 @@
+//! ORB features, descriptor matching and PnP RANSAC through OpenCV
+//! (features2d + calib3d from Debian's libopencv-dev).
+
+use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Point3f, Vector};
+use opencv::features2d::{BFMatcher, ORB_ScoreType, ORB};
+use opencv::prelude::*;
+
+use super::camera::Camera;
+
+pub type CvResult<T> = opencv::Result<T>;
+
+/// ORB keypoints (distorted pixel coordinates) and their descriptors.
+pub struct Features {
+    pub keypoints: Vec<Point2<f64>>,
+    pub descriptors: Mat,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+}
+
+pub struct OrbExtractor {
+    orb: core::Ptr<ORB>,
+}
+
+impl OrbExtractor {
+    pub fn new(n_features: i32) -> CvResult<Self> {
+        // ORB-SLAM's settings: 8 levels at 1.2, FAST threshold 20.
+        let orb = ORB::create(
+            n_features,
+            1.2,
+            8,
+            31,
+            0,
+            2,
+            ORB_ScoreType::HARRIS_SCORE,
+            31,
+            20,
+        )?;
+        Ok(Self { orb })
+    }
+
+    pub fn extract(&mut self, gray: &image::GrayImage) -> CvResult<Features> {
+        let mat =
+            Mat::new_rows_cols_with_data(gray.height() as i32, gray.width() as i32, gray.as_raw())?;
+        let mut kps = Vector::<KeyPoint>::new();
+        let mut descriptors = Mat::default();
+        self.orb
+            .detect_and_compute(&mat, &core::no_array(), &mut kps, &mut descriptors, false)?;
+        let keypoints = kps
+            .iter()
+            .map(|k| Point2::new(f64::from(k.pt().x), f64::from(k.pt().y)))
+            .collect();
+        Ok(Features {
+            keypoints,
+            descriptors,
+        })
+    }
+}
+
+pub struct Matcher {
+    bf: core::Ptr<BFMatcher>,
+}
+
+impl Matcher {
+    pub fn new() -> CvResult<Self> {
+        Ok(Self {
+            bf: BFMatcher::create(core::NORM_HAMMING, false)?,
+        })
+    }
+
+    /// `(query index, train index)` pairs passing Lowe's ratio test.
+    pub fn match_ratio(
+        &self,
+        query: &Features,
+        train: &Features,
+        ratio: f32,
+    ) -> CvResult<Vec<(usize, usize)>> {
+        if query.is_empty() || train.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut knn = Vector::<Vector<DMatch>>::new();
+        self.bf.knn_train_match(
+            &query.descriptors,
+            &train.descriptors,
+            &mut knn,
+            2,
+            &core::no_array(),
+            false,
+        )?;
+        let mut out = Vec::with_capacity(knn.len());
+        let mut used = vec![false; train.len()];
+        for m in knn.iter() {
+            let Ok(best) = m.get(0) else {
+                continue;
+            };
+            let good = match m.get(1) {
+                Ok(second) => best.distance < ratio * second.distance,
+                Err(_) => true,
+            };
+            let t = best.train_idx as usize;
+            if good && best.distance <= 64.0 && t < used.len() && !used[t] {
+                used[t] = true;
+                out.push((best.query_idx as usize, t));
+            }
+        }
+        Ok(out)
+    }
+}
+
+pub struct PnpResult {
+    /// Maps reference-frame points into the current camera frame.
+    pub cur_from_ref: Isometry3<f64>,
+    pub inliers: usize,
+}
+
+fn camera_matrix(cam: &Camera) -> CvResult<Mat> {
+    Mat::from_slice_2d(&[
+        [cam.fx, 0.0, cam.cx],
+        [0.0, cam.fy, cam.cy],
+        [0.0, 0.0, 1.0],
+    ])
+}
+
+/// PnP RANSAC of reference 3D points against current pixels (no motion
+/// prior: on fast rotations it pulled RANSAC into the wrong basin).
+pub fn pnp_ransac(
+    cam: &Camera,
+    object: &[Point3<f64>],
+    image: &[Point2<f64>],
+) -> CvResult<Option<PnpResult>> {
+    if object.len() < 6 {
+        return Ok(None);
+    }
+    let obj: Vector<Point3f> = object
+        .iter()
+        .map(|p| Point3f::new(p.x as f32, p.y as f32, p.z as f32))
+        .collect();
+    let img: Vector<Point2f> = image
+        .iter()
+        .map(|p| Point2f::new(p.x as f32, p.y as f32))
+        .collect();
+    let k = camera_matrix(cam)?;
+    let dist = Mat::from_slice(&cam.dist)?.try_clone()?;
+    let (mut rvec, mut tvec) = (Mat::default(), Mat::default());
+    let mut inliers = Vector::<i32>::new();
+    let ok = opencv::calib3d::solve_pnp_ransac(
+        &obj,
+        &img,
+        &k,
+        &dist,
+        &mut rvec,
+        &mut tvec,
+        false,
+        200,
+        // 2 px: measured on fr1/rpy, 2.6 cm ATE against 3.2 cm at 3 px.
+        2.0,
+        0.999,
+        &mut inliers,
+        opencv::calib3d::SOLVEPNP_ITERATIVE,
+    )?;
+    if !ok || inliers.len() < 6 {
+        return Ok(None);
+    }
+    let r = |m: &Mat, i: i32| -> CvResult<f64> { m.at::<f64>(i).copied() };
+    let axis = Vector3::new(r(&rvec, 0)?, r(&rvec, 1)?, r(&rvec, 2)?);
+    let t = Vector3::new(r(&tvec, 0)?, r(&tvec, 1)?, r(&tvec, 2)?);
+    if !axis.iter().chain(t.iter()).all(|v| v.is_finite()) {
+        return Ok(None);
+    }
+    Ok(Some(PnpResult {
+        cur_from_ref: Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_scaled_axis(axis),
+        ),
+        inliers: inliers.len(),
+    }))
+}

@@ -1,0 +1,144 @@
+//! The keyframe pose graph: odometry edges between consecutive keyframes and
+//! loop edges, optimized with apex-solver (Levenberg–Marquardt on SE(3)).
+
+use std::collections::HashMap;
+
+use apex_solver::core::problem::Problem;
+use apex_solver::manifold::se3::SE3;
+use apex_solver::manifold::ManifoldType;
+use apex_solver::optimizer::levenberg_marquardt::{LevenbergMarquardt, LevenbergMarquardtConfig};
+use apex_solver::BetweenFactor;
+use apex_solver::JacobianMode;
+use nalgebra::{DVector, Isometry3, Quaternion, Translation3, UnitQuaternion};
+
+#[derive(Debug, Clone, Copy)]
+pub struct Edge {
+    pub from: usize,
+    pub to: usize,
+    /// The pose of `to` in `from`'s frame.
+    pub relative: Isometry3<f64>,
+    pub is_loop: bool,
+}
+
+fn params(p: &Isometry3<f64>) -> DVector<f64> {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    DVector::from_vec(vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k])
+}
+
+fn from_params(s: &[f64]) -> Option<Isometry3<f64>> {
+    if s.len() != 7 || !s.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(s[0], s[1], s[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(s[3], s[4], s[5], s[6])),
+    ))
+}
+
+/// Optimizes `poses` (keyframe id → camera-to-world) given the edges, the
+/// first keyframe held fixed. Returns the new poses, or `None` if the solver
+/// fails (the old poses then stay).
+pub fn optimize(poses: &[Isometry3<f64>], edges: &[Edge]) -> Option<Vec<Isometry3<f64>>> {
+    if poses.len() < 2 {
+        return None;
+    }
+    let mut problem = Problem::new(JacobianMode::Sparse);
+    let keys: Vec<_> = poses
+        .iter()
+        .map(|p| problem.add_variable(ManifoldType::SE3, params(p)))
+        .collect();
+    for i in 0..6 {
+        problem.fix_variable(keys[0], i);
+    }
+    for e in edges {
+        let (Some(&a), Some(&b)) = (keys.get(e.from), keys.get(e.to)) else {
+            continue;
+        };
+        let t = e.relative.translation.vector;
+        let q = *e.relative.rotation.quaternion();
+        let measurement = SE3::from_translation_quaternion(t, q);
+        problem.add_residual_block(&[a, b], Box::new(BetweenFactor::new(measurement)), None);
+    }
+    let config = LevenbergMarquardtConfig::new().with_max_iterations(50);
+    let mut solver = LevenbergMarquardt::with_config(config);
+    let result = solver.optimize(&mut problem).ok()?;
+    let index: HashMap<_, _> = keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let mut out = poses.to_vec();
+    for (key, var) in result.parameters.iter() {
+        let i = *index.get(&key)?;
+        out[i] = from_params(var.as_param_slice())?;
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_loop_edge_pulls_drifted_poses_back() {
+        // A square of 4 keyframes, 1 m sides, turning 90° each time; odometry
+        // drifts, the loop edge (3 → 0) is exact.
+        let step = Isometry3::new(
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+        );
+        let truth: Vec<Isometry3<f64>> =
+            std::iter::successors(Some(Isometry3::identity()), |p| Some(p * step))
+                .take(4)
+                .collect();
+        let drift = Isometry3::new(Vector3::new(0.05, 0.02, 0.0), Vector3::new(0.0, 0.0, 0.03));
+        let mut edges = Vec::new();
+        let mut poses = vec![Isometry3::identity()];
+        for i in 1..4 {
+            let rel = truth[i - 1].inverse() * truth[i];
+            let noisy = rel * drift;
+            poses.push(poses[i - 1] * noisy);
+            edges.push(Edge {
+                from: i - 1,
+                to: i,
+                relative: noisy,
+                is_loop: false,
+            });
+        }
+        edges.push(Edge {
+            from: 3,
+            to: 0,
+            relative: truth[3].inverse() * truth[0],
+            is_loop: true,
+        });
+        let err = |ps: &[Isometry3<f64>]| -> f64 {
+            ps.iter()
+                .zip(&truth)
+                .map(|(a, b)| (a.translation.vector - b.translation.vector).norm())
+                .sum()
+        };
+        // How far the graph's 3 → 0 motion is from the loop measurement.
+        let loop_gap = |ps: &[Isometry3<f64>]| -> f64 {
+            let rel = ps[3].inverse() * ps[0];
+            (rel.inverse() * (truth[3].inverse() * truth[0]))
+                .translation
+                .vector
+                .norm()
+        };
+        let before = err(&poses);
+        let after = optimize(&poses, &edges).expect("solves");
+        assert!(
+            err(&after) < before * 0.7,
+            "before {before}, after {}",
+            err(&after)
+        );
+        assert!(
+            loop_gap(&after) < loop_gap(&poses) * 0.5,
+            "loop gap {} -> {}",
+            loop_gap(&poses),
+            loop_gap(&after)
+        );
+        assert!(
+            (after[0].translation.vector).norm() < 1e-9,
+            "first pose fixed"
+        );
+    }
+}

@@ -1,0 +1,18 @@
+//! The localization thread: RGB-D tracking, keyframes, relocalization and
+//! loop closure on decoded frames ([`tracker`]), trajectories as TUM files
+//! ([`trajectory`]) and their evaluation against ground truth ([`evaluate`]).
+
+pub mod camera;
+pub mod evaluate;
+pub mod features;
+pub mod graph;
+pub mod icp;
+pub mod offline;
+pub mod thread;
+pub mod tracker;
+pub mod trajectory;
+
+pub use evaluate::{evaluate, TrajectoryError};
+pub use thread::{spawn, LocalizerEvent, LocalizerInput};
+pub use tracker::{TrackOutput, TrackState, Tracker, TrackerConfig};
+pub use trajectory::{read_tum, write_tum, StampedPose};

@@ -1,0 +1,227 @@
+//! `semlink-cloud track`: a recorded dump through a colour codec (as the
+//! cloud would receive it) and the localization thread, offline.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::tum::TumDump;
+
+use super::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
+use super::thread::{spawn, LocalizerEvent, LocalizerInput};
+use super::tracker::{LostFrame, TrackState, TrackerConfig};
+use super::trajectory::{write_tum, StampedPose};
+use crate::{CloudError, CloudResult};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackCodec {
+    /// The frames as recorded.
+    Raw,
+    /// JPEG-encoded and decoded, as a JPEG edge sends them.
+    Jpeg,
+    /// The learned semantic codec.
+    Learned,
+}
+
+#[derive(Debug, Serialize)]
+pub struct TrackReport {
+    pub dump: String,
+    pub codec: TrackCodec,
+    pub frames: usize,
+    pub tracked: usize,
+    pub depth_only: usize,
+    pub relocalized: usize,
+    pub lost_frames: usize,
+    pub lost: Vec<LostFrame>,
+    pub keyframes: usize,
+    pub loops_closed: usize,
+    pub track_ms_median: f64,
+    pub track_ms_p95: f64,
+    /// Against the dump's groundtruth.txt, when it has one.
+    pub error: Option<TrajectoryError>,
+    #[serde(skip)]
+    pub trajectory: Vec<StampedPose>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+pub fn track_dump(
+    dir: &Path,
+    codec: TrackCodec,
+    jpeg_quality: u8,
+    limit: Option<usize>,
+    out: &Path,
+    progress: bool,
+    cfg: TrackerConfig,
+) -> CloudResult<TrackReport> {
+    let dump = TumDump::open(dir).map_err(|e| CloudError::Internal(e.to_string()))?;
+    let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
+        CloudError::Internal(format!("{}: no camera.txt / intrinsics", dir.display()))
+    })?;
+    let mut jpeg = match codec {
+        TrackCodec::Raw => None,
+        TrackCodec::Jpeg => {
+            Some(JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?)
+        }
+        TrackCodec::Learned => {
+            return Err(CloudError::Unsupported(
+                "the learned codec has not landed yet: use --codec raw or jpeg".into(),
+            ))
+        }
+    };
+    let n = limit.unwrap_or(dump.len()).min(dump.len());
+    let groundtruth: Option<Vec<StampedPose>> = dump
+        .groundtruth()
+        .map(|gt| gt.iter().map(StampedPose::from).collect());
+    let loc = spawn(cfg, 4).map_err(|e| CloudError::Internal(e.to_string()))?;
+    let bar = progress.then(|| {
+        let b = indicatif::ProgressBar::new(n as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} frames tracked, {per_sec}, eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    // Decode on this side while the tracker works on the previous frame.
+    let feeder = {
+        let input = loc.input;
+        let intrinsics = intrinsics.clone();
+        std::thread::Builder::new()
+            .name("decode".into())
+            .spawn(move || -> CloudResult<usize> {
+                let mut unreadable = 0;
+                for i in 0..n {
+                    let mut frame = match dump.load(i) {
+                        Ok(f) => f,
+                        Err(e) => {
+                            // A corrupt file is reported and the sequence goes on.
+                            tracing::error!(frame = i, error = %e, "unreadable frame");
+                            unreadable += 1;
+                            continue;
+                        }
+                    };
+                    if let Some(codec) = jpeg.as_mut() {
+                        let payload = codec
+                            .encode(&frame.rgb)
+                            .map_err(|e| CloudError::Internal(e.to_string()))?;
+                        frame.rgb = codec
+                            .decode(&payload)
+                            .map_err(|e| CloudError::Internal(e.to_string()))?;
+                    }
+                    if input
+                        .send(LocalizerInput {
+                            frame,
+                            intrinsics: intrinsics.clone(),
+                        })
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+                Ok(unreadable)
+            })
+            .map_err(|e| CloudError::Internal(e.to_string()))?
+    };
+    let mut times = Vec::new();
+    let mut states = Vec::new();
+    let mut finished = None;
+    for event in loc.events.iter() {
+        match event {
+            LocalizerEvent::Pose(p) => {
+                times.push(p.ms);
+                states.push(p.state);
+                if let Some(b) = &bar {
+                    b.inc(1);
+                }
+            }
+            LocalizerEvent::KeyframesMoved(_) => {}
+            LocalizerEvent::Finished {
+                trajectory,
+                keyframes,
+                lost,
+                loops_closed,
+            } => finished = Some((trajectory, keyframes, lost, loops_closed)),
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let unreadable = feeder
+        .join()
+        .map_err(|_| CloudError::Internal("the decode thread panicked".into()))??;
+    let _ = loc.thread.join();
+    let (trajectory, keyframes, mut lost, loops_closed) = finished
+        .ok_or_else(|| CloudError::Internal("the localization thread ended early".into()))?;
+    for _ in 0..unreadable {
+        lost.push(LostFrame {
+            stamp_ns: 0,
+            why: "unreadable image file".into(),
+        });
+    }
+    write_tum(
+        out,
+        &trajectory,
+        &format!("semlink-cloud track {} --codec {codec:?}", dir.display()),
+    )?;
+    times.sort_by(f64::total_cmp);
+    let count = |s: TrackState| states.iter().filter(|&&x| x == s).count();
+    let error = groundtruth
+        .as_ref()
+        .map(|gt| evaluate(gt, &trajectory, DEFAULT_MAX_DIFF_NS));
+    Ok(TrackReport {
+        dump: dir.display().to_string(),
+        codec,
+        frames: n,
+        tracked: trajectory.len(),
+        depth_only: count(TrackState::TrackedDepthOnly),
+        relocalized: count(TrackState::Relocalized),
+        lost_frames: lost.len(),
+        lost,
+        keyframes: keyframes.len(),
+        loops_closed,
+        track_ms_median: percentile(&times, 0.5),
+        track_ms_p95: percentile(&times, 0.95),
+        error,
+        trajectory,
+    })
+}
+
+impl TrackReport {
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{} ({:?}): {} frames, {} tracked ({} depth only, {} relocalized), {} lost, {} keyframes, {} loops closed\n\
+             tracking time per frame: median {:.1} ms, p95 {:.1} ms (one core)\n",
+            self.dump,
+            self.codec,
+            self.frames,
+            self.tracked,
+            self.depth_only,
+            self.relocalized,
+            self.lost_frames,
+            self.keyframes,
+            self.loops_closed,
+            self.track_ms_median,
+            self.track_ms_p95
+        );
+        for l in &self.lost {
+            s.push_str(&format!(
+                "  lost {}: {}\n",
+                semlink_rgbd::stamp::format_seconds(l.stamp_ns),
+                l.why
+            ));
+        }
+        if let Some(e) = &self.error {
+            s.push_str(&e.table());
+        }
+        s
+    }
+}

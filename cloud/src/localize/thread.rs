@@ -1,0 +1,124 @@
+//! The tracker on its own thread, as ORB-SLAM runs tracking: aligned frames
+//! come in over a bounded channel (the decoder blocks when tracking falls
+//! behind, so no frame is skipped unseen), poses go out over another, and
+//! after a loop closure the moved keyframe poses go out too, for the mapper.
+
+use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::thread::JoinHandle;
+
+use semlink_proto::Intrinsics;
+use semlink_rgbd::RgbdFrame;
+
+use super::tracker::{LostFrame, TrackOutput, Tracker, TrackerConfig};
+use super::trajectory::StampedPose;
+
+pub struct LocalizerInput {
+    pub frame: RgbdFrame,
+    pub intrinsics: Intrinsics,
+}
+
+pub enum LocalizerEvent {
+    /// One per input frame, in order: its pose, or why it is lost.
+    Pose(TrackOutput),
+    /// Keyframe poses after a loop closure (camera to world).
+    KeyframesMoved(Vec<StampedPose>),
+    /// The input ended: the final (optimized) trajectory.
+    Finished {
+        trajectory: Vec<StampedPose>,
+        keyframes: Vec<StampedPose>,
+        lost: Vec<LostFrame>,
+        loops_closed: usize,
+    },
+}
+
+pub struct Localizer {
+    pub input: SyncSender<LocalizerInput>,
+    pub events: Receiver<LocalizerEvent>,
+    pub thread: JoinHandle<()>,
+}
+
+/// Starts the localization thread; it ends when `input` is dropped.
+pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> {
+    let (input, rx) = mpsc::sync_channel::<LocalizerInput>(capacity);
+    let (tx, events) = mpsc::sync_channel::<LocalizerEvent>(capacity);
+    let thread = std::thread::Builder::new()
+        .name("localization".into())
+        .spawn(move || {
+            let mut tracker = match Tracker::new(cfg) {
+                Ok(t) => t,
+                Err(e) => {
+                    tracing::error!(error = %e, "cannot start the tracker");
+                    return;
+                }
+            };
+            for LocalizerInput { frame, intrinsics } in rx {
+                let out = tracker.track(&frame, &intrinsics);
+                let moved = out.loop_closed;
+                if tx.send(LocalizerEvent::Pose(out)).is_err() {
+                    return;
+                }
+                if moved
+                    && tx
+                        .send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
+                        .is_err()
+                {
+                    return;
+                }
+            }
+            let _ = tx.send(LocalizerEvent::Finished {
+                trajectory: tracker.trajectory(),
+                keyframes: tracker.keyframe_poses(),
+                lost: tracker.lost_frames().to_vec(),
+                loops_closed: tracker.loops_closed(),
+            });
+        })?;
+    Ok(Localizer {
+        input,
+        events,
+        thread,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_pose_per_frame_in_order_then_the_trajectory() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/tum_fr1_rpy_5");
+        let dump = semlink_rgbd::tum::TumDump::open(&dir).expect("fixture");
+        let k = dump.intrinsics().expect("intrinsics").clone();
+        let loc = spawn(TrackerConfig::default(), 2).expect("thread");
+        let stamps: Vec<u64> = (0..dump.len())
+            .map(|i| dump.load(i).expect("frame").rgb_stamp_ns)
+            .collect();
+        let feeder = std::thread::spawn(move || {
+            for i in 0..dump.len() {
+                let frame = dump.load(i).expect("frame");
+                loc.input
+                    .send(LocalizerInput {
+                        frame,
+                        intrinsics: k.clone(),
+                    })
+                    .expect("send");
+            }
+        });
+        let mut poses = Vec::new();
+        let mut finished = None;
+        for ev in loc.events.iter() {
+            match ev {
+                LocalizerEvent::Pose(p) => poses.push(p),
+                LocalizerEvent::KeyframesMoved(_) => {}
+                LocalizerEvent::Finished { trajectory, .. } => finished = Some(trajectory),
+            }
+        }
+        feeder.join().expect("feeder");
+        let got: Vec<u64> = poses.iter().map(|p| p.stamp_ns).collect();
+        assert_eq!(got, stamps);
+        assert!(poses.iter().all(|p| p.pose.is_some()), "all tracked");
+        let trajectory = finished.expect("finished");
+        assert_eq!(trajectory.len(), stamps.len());
+        assert_eq!(trajectory[0].pose, nalgebra::Isometry3::identity());
+    }
+}

@@ -1,0 +1,576 @@
+//! Frame-to-keyframe RGB-D tracking with relocalization and loop closure
+//! (ORB-SLAM's tracking and loop-closing roles, without its map):
+//!
+//! 1. ORB features of the frame, matched to the reference keyframe's, whose
+//!    keypoints carry 3D points from its (bit-exact) depth;
+//! 2. PnP RANSAC for the pose, then point-to-plane ICP on the depth images to
+//!    refine it; when colour fails (soft decoded frames, no texture) ICP alone
+//!    from the last motion;
+//! 3. a new keyframe when the view has moved on, with an odometry edge;
+//! 4. lost → relocalization against every keyframe, ranked by a global
+//!    thumbnail descriptor; the frame is reported lost if none verifies;
+//! 5. at each new keyframe, loop candidates (global descriptor, not recent)
+//!    verified by PnP + ICP, then pose-graph optimization; frames are stored
+//!    relative to their keyframe, so they move with it.
+
+use std::time::Instant;
+
+use image::GrayImage;
+use nalgebra::{Isometry3, Point2, Point3};
+use semlink_proto::Intrinsics;
+use semlink_rgbd::RgbdFrame;
+use serde::Serialize;
+
+use super::camera::Camera;
+use super::features::{pnp_ransac, CvResult, Features, Matcher, OrbExtractor};
+use super::graph::{self, Edge};
+use super::icp::{self, Surface};
+use super::trajectory::StampedPose;
+
+#[derive(Debug, Clone)]
+pub struct TrackerConfig {
+    pub orb_features: i32,
+    /// PnP inliers needed to accept a pose.
+    pub min_inliers: usize,
+    /// New keyframe when inliers fall below this share of the keyframe's.
+    pub keyframe_inlier_ratio: f64,
+    pub keyframe_max_translation_m: f64,
+    pub keyframe_max_rotation_deg: f64,
+    /// Loop candidates must be at least this many keyframes older.
+    pub loop_min_gap: usize,
+    pub loop_min_inliers: usize,
+    pub loop_min_similarity: f32,
+    pub max_depth_m: f64,
+    pub loop_closure: bool,
+    /// Also refine PnP poses by ICP on the depth images. Off by default:
+    /// on fr1/rpy's fast rotations (up to 4 deg per frame, motion-blurred
+    /// depth) it made ATE worse (4.3 cm against 2.6 cm). ICP alone still
+    /// tracks the frames where colour gives too few matches.
+    pub icp_refine: bool,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            orb_features: 1000,
+            min_inliers: 25,
+            keyframe_inlier_ratio: 0.5,
+            keyframe_max_translation_m: 0.10,
+            keyframe_max_rotation_deg: 10.0,
+            loop_min_gap: 15,
+            loop_min_inliers: 60,
+            loop_min_similarity: 0.85,
+            max_depth_m: 6.0,
+            loop_closure: true,
+            icp_refine: false,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackState {
+    /// The first frame: it defines the world frame.
+    Initialized,
+    Tracked,
+    /// Tracked from depth alone (too few colour matches).
+    TrackedDepthOnly,
+    NewKeyframe,
+    Relocalized,
+    Lost,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackOutput {
+    pub stamp_ns: u64,
+    /// Camera to world, `None` when lost.
+    #[serde(skip)]
+    pub pose: Option<Isometry3<f64>>,
+    pub state: TrackState,
+    /// Why the frame is lost, if it is.
+    pub why: Option<String>,
+    pub inliers: usize,
+    pub keyframe: Option<usize>,
+    /// A loop was closed at this frame: keyframe poses moved.
+    pub loop_closed: bool,
+    pub ms: f64,
+}
+
+struct Keyframe {
+    stamp_ns: u64,
+    pose: Isometry3<f64>,
+    features: Features,
+    /// 3D point (keyframe camera frame) per keypoint, where depth is valid.
+    points: Vec<Option<Point3<f64>>>,
+    surface: Surface,
+    thumbnail: Vec<f32>,
+    /// PnP inliers of the first frame tracked against it.
+    reference_inliers: usize,
+}
+
+struct FrameRecord {
+    stamp_ns: u64,
+    keyframe: usize,
+    relative: Isometry3<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LostFrame {
+    pub stamp_ns: u64,
+    pub why: String,
+}
+
+pub struct Tracker {
+    cfg: TrackerConfig,
+    orb: OrbExtractor,
+    matcher: Matcher,
+    camera: Option<Camera>,
+    keyframes: Vec<Keyframe>,
+    edges: Vec<Edge>,
+    reference: usize,
+    /// The last tracked frame relative to the reference keyframe.
+    last_relative: Isometry3<f64>,
+    frames: Vec<FrameRecord>,
+    lost: Vec<LostFrame>,
+    loops: usize,
+}
+
+/// 32x24 zero-mean unit-norm thumbnail: a cheap global descriptor whose dot
+/// product is the normalized cross-correlation of two views.
+fn thumbnail(gray: &GrayImage) -> Vec<f32> {
+    let small = image::imageops::resize(gray, 32, 24, image::imageops::FilterType::Triangle);
+    let v: Vec<f32> = small.as_raw().iter().map(|&p| f32::from(p)).collect();
+    let mean = v.iter().sum::<f32>() / v.len() as f32;
+    let centred: Vec<f32> = v.iter().map(|x| x - mean).collect();
+    let norm = centred.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
+    centred.iter().map(|x| x / norm).collect()
+}
+
+fn similarity(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// What one frame brings to the tracker.
+struct FrameData {
+    features: Features,
+    points: Vec<Option<Point3<f64>>>,
+    surface: Surface,
+    thumbnail: Vec<f32>,
+}
+
+impl Tracker {
+    pub fn new(cfg: TrackerConfig) -> CvResult<Self> {
+        // One core: the tracker owns its thread, OpenCV must not spread out.
+        opencv::core::set_num_threads(1)?;
+        Ok(Self {
+            orb: OrbExtractor::new(cfg.orb_features)?,
+            matcher: Matcher::new()?,
+            cfg,
+            camera: None,
+            keyframes: Vec::new(),
+            edges: Vec::new(),
+            reference: 0,
+            last_relative: Isometry3::identity(),
+            frames: Vec::new(),
+            lost: Vec::new(),
+            loops: 0,
+        })
+    }
+
+    pub fn lost_frames(&self) -> &[LostFrame] {
+        &self.lost
+    }
+
+    pub fn keyframe_count(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    pub fn loops_closed(&self) -> usize {
+        self.loops
+    }
+
+    /// Camera-to-world keyframe poses (after the last optimization).
+    pub fn keyframe_poses(&self) -> Vec<StampedPose> {
+        self.keyframes
+            .iter()
+            .map(|k| StampedPose {
+                stamp_ns: k.stamp_ns,
+                pose: k.pose,
+            })
+            .collect()
+    }
+
+    /// Every tracked frame, through its keyframe's current pose.
+    pub fn trajectory(&self) -> Vec<StampedPose> {
+        self.frames
+            .iter()
+            .map(|f| StampedPose {
+                stamp_ns: f.stamp_ns,
+                pose: self.keyframes[f.keyframe].pose * f.relative,
+            })
+            .collect()
+    }
+
+    fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
+        self.lost.push(LostFrame {
+            stamp_ns,
+            why: why.clone(),
+        });
+        TrackOutput {
+            stamp_ns,
+            pose: None,
+            state: TrackState::Lost,
+            why: Some(why),
+            inliers: 0,
+            keyframe: None,
+            loop_closed: false,
+            ms: started.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+
+    /// Tracks one aligned frame.
+    pub fn track(&mut self, frame: &RgbdFrame, intrinsics: &Intrinsics) -> TrackOutput {
+        let started = Instant::now();
+        let stamp = frame.rgb_stamp_ns;
+        if frame.depth.dimensions() != frame.rgb.dimensions() {
+            return self.lose(stamp, "colour and depth sizes differ".into(), started);
+        }
+        let camera = match &self.camera {
+            Some(c) => c.clone(),
+            None => {
+                let c = Camera::new(intrinsics, frame.width(), frame.height());
+                self.camera = Some(c.clone());
+                c
+            }
+        };
+        let valid = frame.depth.as_raw().iter().filter(|&&d| d != 0).count();
+        if valid * 20 < frame.depth.as_raw().len() {
+            return self.lose(stamp, format!("no depth ({valid} valid pixels)"), started);
+        }
+        let data = match self.frame_data(&camera, frame) {
+            Ok(d) => d,
+            Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
+        };
+        if self.keyframes.is_empty() {
+            if data.features.len() < 50 {
+                let n = data.features.len();
+                return self.lose(stamp, format!("too few features to start ({n})"), started);
+            }
+            self.add_keyframe(stamp, Isometry3::identity(), data, usize::MAX);
+            self.frames.push(FrameRecord {
+                stamp_ns: stamp,
+                keyframe: 0,
+                relative: Isometry3::identity(),
+            });
+            return TrackOutput {
+                stamp_ns: stamp,
+                pose: Some(Isometry3::identity()),
+                state: TrackState::Initialized,
+                why: None,
+                inliers: 0,
+                keyframe: Some(0),
+                loop_closed: false,
+                ms: started.elapsed().as_secs_f64() * 1e3,
+            };
+        }
+
+        let reference = self.reference;
+        let tracked = self.estimate(&camera, reference, &data, Some(self.last_relative));
+        let (reference, relative, inliers, mut state) = match tracked {
+            Some((rel, inl, depth_only)) => (
+                reference,
+                rel,
+                inl,
+                if depth_only {
+                    TrackState::TrackedDepthOnly
+                } else {
+                    TrackState::Tracked
+                },
+            ),
+            None => match self.relocalize(&camera, &data) {
+                Some((kf, rel, inl)) => (kf, rel, inl, TrackState::Relocalized),
+                None => {
+                    let n = data.features.len();
+                    return self.lose(
+                        stamp,
+                        format!("tracking lost ({n} features; no keyframe verifies)"),
+                        started,
+                    );
+                }
+            },
+        };
+        self.reference = reference;
+        let pose = self.keyframes[reference].pose * relative;
+        let mut keyframe = None;
+        let mut loop_closed = false;
+        let kf = &self.keyframes[reference];
+        let moved = relative.translation.vector.norm() > self.cfg.keyframe_max_translation_m
+            || relative.rotation.angle().to_degrees() > self.cfg.keyframe_max_rotation_deg;
+        let weak = state == TrackState::Tracked
+            && (inliers as f64)
+                < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
+        if state == TrackState::Tracked && kf.reference_inliers == 0 {
+            self.keyframes[reference].reference_inliers = inliers;
+        }
+        let record_kf;
+        let record_rel;
+        if (moved || weak) && data.features.len() >= 50 {
+            let id = self.add_keyframe(stamp, pose, data, reference);
+            self.edges.push(Edge {
+                from: reference,
+                to: id,
+                relative,
+                is_loop: false,
+            });
+            keyframe = Some(id);
+            state = if state == TrackState::Tracked {
+                TrackState::NewKeyframe
+            } else {
+                state
+            };
+            self.reference = id;
+            self.last_relative = Isometry3::identity();
+            loop_closed = self.close_loop(&camera, id);
+            record_kf = id;
+            record_rel = Isometry3::identity();
+        } else {
+            self.last_relative = relative;
+            record_kf = reference;
+            record_rel = relative;
+        }
+        self.frames.push(FrameRecord {
+            stamp_ns: stamp,
+            keyframe: record_kf,
+            relative: record_rel,
+        });
+        tracing::debug!(
+            frame = self.frames.len() - 1,
+            ?state,
+            inliers,
+            reference,
+            "tracked"
+        );
+        TrackOutput {
+            stamp_ns: stamp,
+            pose: Some(self.keyframes[record_kf].pose * record_rel),
+            state,
+            why: None,
+            inliers,
+            keyframe,
+            loop_closed,
+            ms: started.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+
+    fn frame_data(&mut self, camera: &Camera, frame: &RgbdFrame) -> CvResult<FrameData> {
+        let gray = image::imageops::grayscale(&frame.rgb);
+        let features = self.orb.extract(&gray)?;
+        let points = features
+            .keypoints
+            .iter()
+            .map(|k| {
+                let (u, v) = (k.x.round() as u32, k.y.round() as u32);
+                if u >= frame.width() || v >= frame.height() {
+                    return None;
+                }
+                camera
+                    .backproject(k.x, k.y, frame.depth.get_pixel(u, v).0[0])
+                    .filter(|p| p.z < self.cfg.max_depth_m)
+            })
+            .collect();
+        Ok(FrameData {
+            features,
+            points,
+            surface: Surface::from_depth(camera, &frame.depth, self.cfg.max_depth_m),
+            thumbnail: thumbnail(&gray),
+        })
+    }
+
+    fn add_keyframe(
+        &mut self,
+        stamp_ns: u64,
+        pose: Isometry3<f64>,
+        data: FrameData,
+        _from: usize,
+    ) -> usize {
+        self.keyframes.push(Keyframe {
+            stamp_ns,
+            pose,
+            features: data.features,
+            points: data.points,
+            surface: data.surface,
+            thumbnail: data.thumbnail,
+            reference_inliers: 0,
+        });
+        self.keyframes.len() - 1
+    }
+
+    /// The frame's pose relative to keyframe `kf`: PnP on ORB matches refined
+    /// by ICP, or ICP alone from `guess` when colour gives too little.
+    /// Returns `(relative, inliers, depth_only)`.
+    fn estimate(
+        &self,
+        camera: &Camera,
+        kf: usize,
+        data: &FrameData,
+        guess: Option<Isometry3<f64>>,
+    ) -> Option<(Isometry3<f64>, usize, bool)> {
+        let key = &self.keyframes[kf];
+        // A camera on a robot does not jump: a PnP pose far from the
+        // keyframe is a wrong model that RANSAC happened to support.
+        let plausible = |p: &Isometry3<f64>| {
+            p.translation.vector.norm() < 0.5 && p.rotation.angle().to_degrees() < 45.0
+        };
+        let pnp = self
+            .pnp_against(camera, key, data)
+            .filter(|(p, _)| plausible(p));
+        match pnp {
+            Some((cur_from_ref, inliers)) if inliers >= self.cfg.min_inliers => {
+                let initial = cur_from_ref.inverse();
+                let refined = icp::align(camera, &key.surface, &data.surface, initial, 8)
+                    .filter(|_| self.cfg.icp_refine)
+                    .filter(|r| {
+                        let d = r.pose.inverse() * initial;
+                        r.rmse_m < 0.03
+                            && d.translation.vector.norm() < 0.05
+                            && d.rotation.angle().to_degrees() < 5.0
+                    })
+                    .map_or(initial, |r| r.pose);
+                Some((refined, inliers, false))
+            }
+            _ => {
+                let start = guess?;
+                let r = icp::align(camera, &key.surface, &data.surface, start, 15)?;
+                let enough =
+                    r.inliers * 3 >= data.surface.points.iter().filter(|p| p.is_some()).count();
+                (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers, true))
+            }
+        }
+    }
+
+    fn pnp_against(
+        &self,
+        camera: &Camera,
+        key: &Keyframe,
+        data: &FrameData,
+    ) -> Option<(Isometry3<f64>, usize)> {
+        let matches = self
+            .matcher
+            .match_ratio(&data.features, &key.features, 0.8)
+            .ok()?;
+        let mut object = Vec::with_capacity(matches.len());
+        let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
+        for (q, t) in matches {
+            if let Some(p) = key.points[t] {
+                object.push(p);
+                image.push(data.features.keypoints[q]);
+            }
+        }
+        // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
+        // motion as PnP prior, 5.2 cm without.
+        let r = pnp_ransac(camera, &object, &image).ok()??;
+        Some((r.cur_from_ref, r.inliers))
+    }
+
+    fn ranked_candidates(&self, thumb: &[f32], exclude_from: usize) -> Vec<(usize, f32)> {
+        let mut c: Vec<(usize, f32)> = self.keyframes[..exclude_from.min(self.keyframes.len())]
+            .iter()
+            .enumerate()
+            .map(|(i, k)| (i, similarity(thumb, &k.thumbnail)))
+            .collect();
+        c.sort_by(|a, b| b.1.total_cmp(&a.1));
+        c
+    }
+
+    fn relocalize(
+        &self,
+        camera: &Camera,
+        data: &FrameData,
+    ) -> Option<(usize, Isometry3<f64>, usize)> {
+        for (kf, _) in self
+            .ranked_candidates(&data.thumbnail, self.keyframes.len())
+            .into_iter()
+            .take(5)
+        {
+            if let Some((cur_from_ref, inliers)) =
+                self.pnp_against(camera, &self.keyframes[kf], data)
+            {
+                if inliers >= self.cfg.min_inliers * 2 {
+                    return Some((kf, cur_from_ref.inverse(), inliers));
+                }
+            }
+        }
+        None
+    }
+
+    /// Looks for a loop at the new keyframe `id`; optimizes the graph if found.
+    fn close_loop(&mut self, camera: &Camera, id: usize) -> bool {
+        if !self.cfg.loop_closure || id < self.cfg.loop_min_gap {
+            return false;
+        }
+        let candidates = self.ranked_candidates(
+            &self.keyframes[id].thumbnail,
+            id + 1 - self.cfg.loop_min_gap,
+        );
+        let new = &self.keyframes[id];
+        let data = FrameData {
+            features: Features {
+                keypoints: new.features.keypoints.clone(),
+                descriptors: new.features.descriptors.clone(),
+            },
+            points: new.points.clone(),
+            surface: Surface {
+                cols: new.surface.cols,
+                rows: new.surface.rows,
+                points: new.surface.points.clone(),
+                normals: new.surface.normals.clone(),
+            },
+            thumbnail: new.thumbnail.clone(),
+        };
+        for (cand, sim) in candidates.into_iter().take(3) {
+            if sim < self.cfg.loop_min_similarity {
+                break;
+            }
+            let Some((cur_from_ref, inliers)) =
+                self.pnp_against(camera, &self.keyframes[cand], &data)
+            else {
+                continue;
+            };
+            if inliers < self.cfg.loop_min_inliers {
+                continue;
+            }
+            let initial = cur_from_ref.inverse();
+            let relative = icp::align(
+                camera,
+                &self.keyframes[cand].surface,
+                &data.surface,
+                initial,
+                10,
+            )
+            .filter(|r| r.rmse_m < 0.02)
+            .map_or(initial, |r| r.pose);
+            self.edges.push(Edge {
+                from: cand,
+                to: id,
+                relative,
+                is_loop: true,
+            });
+            let poses: Vec<Isometry3<f64>> = self.keyframes.iter().map(|k| k.pose).collect();
+            if let Some(optimized) = graph::optimize(&poses, &self.edges) {
+                for (k, p) in self.keyframes.iter_mut().zip(optimized) {
+                    k.pose = p;
+                }
+            }
+            self.loops += 1;
+            tracing::info!(
+                keyframe = id,
+                with = cand,
+                inliers,
+                similarity = sim,
+                "loop closed"
+            );
+            return true;
+        }
+        false
+    }
+}
