@@ -12,6 +12,26 @@ use super::camera::Camera;
 /// Sampling step on the depth image (every STEP-th pixel in x and y).
 pub const STEP: u32 = 4;
 
+/// Undistorted normalized coordinates of every STEP-grid pixel, computed once
+/// per camera (the iterative undistortion is the costly part of a surface).
+pub struct UndistortGrid {
+    cols: u32,
+    rows: u32,
+    rays: Vec<(f64, f64)>,
+}
+
+impl UndistortGrid {
+    pub fn new(cam: &Camera) -> Self {
+        let cols = cam.width / STEP;
+        let rows = cam.height / STEP;
+        let rays = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (c, r)))
+            .map(|(c, r)| cam.undistort_normalized(f64::from(c * STEP), f64::from(r * STEP)))
+            .collect();
+        Self { cols, rows, rays }
+    }
+}
+
 /// An organised vertex + normal map of one depth image, on the STEP grid.
 pub struct Surface {
     pub cols: u32,
@@ -21,17 +41,21 @@ pub struct Surface {
 }
 
 impl Surface {
-    pub fn from_depth(cam: &Camera, depth: &DepthImage, max_depth_m: f64) -> Self {
-        let cols = depth.width() / STEP;
-        let rows = depth.height() / STEP;
+    pub fn from_depth(
+        cam: &Camera,
+        grid: &UndistortGrid,
+        depth: &DepthImage,
+        max_depth_m: f64,
+    ) -> Self {
+        let cols = grid.cols.min(depth.width() / STEP);
+        let rows = grid.rows.min(depth.height() / STEP);
         let mut points = Vec::with_capacity((cols * rows) as usize);
         for r in 0..rows {
             for c in 0..cols {
-                let (u, v) = (c * STEP, r * STEP);
-                let p = cam
-                    .backproject(f64::from(u), f64::from(v), depth.get_pixel(u, v).0[0])
-                    .filter(|p| p.z < max_depth_m);
-                points.push(p);
+                let raw = depth.get_pixel(c * STEP, r * STEP).0[0];
+                let z = f64::from(raw) / cam.depth_scale;
+                let (x, y) = grid.rays[(r * grid.cols + c) as usize];
+                points.push((raw != 0 && z < max_depth_m).then(|| Point3::new(x * z, y * z, z)));
             }
         }
         let at = |c: u32, r: u32| points[(r * cols + c) as usize];
@@ -196,8 +220,9 @@ mod tests {
             Vector3::new(0.03, -0.02, 0.04),
             Vector3::new(0.02, -0.03, 0.01),
         );
-        let ra = Surface::from_depth(&cam, &render(&cam, &a), 8.0);
-        let rb = Surface::from_depth(&cam, &render(&cam, &b), 8.0);
+        let grid = UndistortGrid::new(&cam);
+        let ra = Surface::from_depth(&cam, &grid, &render(&cam, &a), 8.0);
+        let rb = Surface::from_depth(&cam, &grid, &render(&cam, &b), 8.0);
         // moving = b's points, into a's frame: a⁻¹ b = b.
         let res = align(&cam, &ra, &rb, Isometry3::identity(), 20).expect("converges");
         let err = res.pose.inverse() * b;

@@ -24,7 +24,7 @@ use serde::Serialize;
 use super::camera::Camera;
 use super::features::{pnp_ransac, CvResult, Features, Matcher, OrbExtractor};
 use super::graph::{self, Edge};
-use super::icp::{self, Surface};
+use super::icp::{self, Surface, UndistortGrid};
 use super::trajectory::StampedPose;
 
 #[derive(Debug, Clone)]
@@ -125,6 +125,7 @@ pub struct Tracker {
     orb: OrbExtractor,
     matcher: Matcher,
     camera: Option<Camera>,
+    grid: Option<UndistortGrid>,
     keyframes: Vec<Keyframe>,
     edges: Vec<Edge>,
     reference: usize,
@@ -167,6 +168,7 @@ impl Tracker {
             matcher: Matcher::new()?,
             cfg,
             camera: None,
+            grid: None,
             keyframes: Vec::new(),
             edges: Vec::new(),
             reference: 0,
@@ -239,6 +241,7 @@ impl Tracker {
             Some(c) => c.clone(),
             None => {
                 let c = Camera::new(intrinsics, frame.width(), frame.height());
+                self.grid = Some(UndistortGrid::new(&c));
                 self.camera = Some(c.clone());
                 c
             }
@@ -381,7 +384,15 @@ impl Tracker {
         Ok(FrameData {
             features,
             points,
-            surface: Surface::from_depth(camera, &frame.depth, self.cfg.max_depth_m),
+            surface: match &self.grid {
+                Some(grid) => Surface::from_depth(camera, grid, &frame.depth, self.cfg.max_depth_m),
+                None => Surface::from_depth(
+                    camera,
+                    &UndistortGrid::new(camera),
+                    &frame.depth,
+                    self.cfg.max_depth_m,
+                ),
+            },
             thumbnail: thumbnail(&gray),
         })
     }
