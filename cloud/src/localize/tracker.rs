@@ -59,7 +59,9 @@ impl Default for TrackerConfig {
             keyframe_max_rotation_deg: 10.0,
             loop_min_gap: 15,
             loop_min_inliers: 60,
-            loop_min_similarity: 0.85,
+            // Set on 7-Scenes redkitchen (never on the TUM test excerpt): at
+            // 0.85 its one revisit (frames 133/477) was missed, at 0.6 it closes.
+            loop_min_similarity: 0.6,
             max_depth_m: 6.0,
             loop_closure: true,
             icp_refine: false,
