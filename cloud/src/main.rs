@@ -35,6 +35,9 @@ enum Command {
         /// Models served to edges: MODELS/<id>/manifest.json + the encoder it names.
         #[arg(long)]
         models: Option<PathBuf>,
+        /// Track each run (localization thread) and write its trajectory.txt.
+        #[arg(long)]
+        localize: bool,
     },
     /// Track a recorded dump offline (through a colour codec) and write the trajectory.
     Track {
@@ -141,6 +144,7 @@ fn main() -> Result<()> {
             out,
             max_diff_ms,
             models,
+            localize,
         } => {
             let token = std::fs::read_to_string(&token_file)
                 .with_context(|| format!("reading token file {}", token_file.display()))?;
@@ -176,6 +180,7 @@ fn main() -> Result<()> {
                     out,
                     max_diff_ns: (max_diff_ms * 1e6) as u64,
                     models,
+                    localize,
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")
             })

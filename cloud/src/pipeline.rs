@@ -1,8 +1,11 @@
 //! The cloud's threads: one worker per edge run (robot id + run id), fed by
 //! the ingest streams through a bounded channel. A worker is a plain sequence
 //! of stages — dedup → [`FrameDecoder`] → [`FrameAligner`] → [`DumpRecorder`] —
-//! and answers each frame with an ack. Shutdown: the worker ends when every
-//! sender is dropped, flushing the aligner.
+//! and answers each frame with an ack; with localization on, each aligned
+//! frame also goes to the run's localization thread (bounded: a slow tracker
+//! slows the acks rather than skip frames), whose poses land in the run's
+//! `trajectory.txt`. Shutdown: the worker ends when every sender is dropped,
+//! flushing the aligner.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -14,6 +17,7 @@ use tokio::sync::mpsc;
 
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
+use crate::localize::{self, LocalizerInput, TrackerConfig};
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
@@ -38,15 +42,17 @@ pub struct Pipelines {
     out: PathBuf,
     max_diff_ns: u64,
     metrics: Arc<Metrics>,
+    localize: bool,
     runs: Mutex<HashMap<(String, u64), RunHandle>>,
 }
 
 impl Pipelines {
-    pub fn new(out: PathBuf, max_diff_ns: u64, metrics: Arc<Metrics>) -> Self {
+    pub fn new(out: PathBuf, max_diff_ns: u64, metrics: Arc<Metrics>, localize: bool) -> Self {
         Self {
             out,
             max_diff_ns,
             metrics,
+            localize,
             runs: Mutex::new(HashMap::new()),
         }
     }
@@ -68,10 +74,20 @@ impl Pipelines {
             last_sequence: Arc::clone(&last_sequence),
             dump_dir: recorder.dir().to_path_buf(),
         };
+        let localizer = if self.localize {
+            let loc = localize::spawn(TrackerConfig::default(), 8)
+                .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
+            localize::sink::spawn_trajectory_writer(handle.dump_dir.clone(), loc.events)
+                .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
+            Some(loc.input)
+        } else {
+            None
+        };
         let worker = RunWorker {
             decoder: None,
             aligner: FrameAligner::new(self.max_diff_ns),
             recorder,
+            localizer,
             last_sequence,
             metrics: Arc::clone(&self.metrics),
         };
@@ -88,6 +104,7 @@ struct RunWorker {
     decoder: Option<(Arc<SessionFormat>, FrameDecoder)>,
     aligner: FrameAligner,
     recorder: DumpRecorder,
+    localizer: Option<std::sync::mpsc::SyncSender<LocalizerInput>>,
     last_sequence: Arc<AtomicU64>,
     metrics: Arc<Metrics>,
 }
@@ -169,6 +186,18 @@ impl RunWorker {
         let unpaired_before = self.aligner.unpaired();
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
+            if let Some(tx) = &self.localizer {
+                let input = LocalizerInput {
+                    frame: pair,
+                    intrinsics: decoded.intrinsics.clone(),
+                };
+                if tx.send(input).is_err() {
+                    tracing::error!(
+                        "the localization thread has ended; frames are no longer tracked"
+                    );
+                    self.localizer = None;
+                }
+            }
         }
         self.metrics
             .unpaired

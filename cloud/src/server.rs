@@ -24,6 +24,8 @@ pub struct ServerConfig {
     pub max_diff_ns: u64,
     /// Served to edges at /models/<id>/<file>.
     pub models: Option<PathBuf>,
+    /// Track every run's frames and write OUT/<robot>/run-<id>/trajectory.txt.
+    pub localize: bool,
 }
 
 /// Serves until `shutdown` resolves, then finishes open streams.
@@ -41,6 +43,7 @@ pub async fn serve(
         cfg.out.clone(),
         cfg.max_diff_ns,
         Arc::clone(&metrics),
+        cfg.localize,
     ));
     let uplink = UplinkService {
         auth: auth.clone(),

@@ -125,3 +125,45 @@ fn tum_excerpt_tracks_within_a_few_centimetres() {
     assert!((e["ate_rmse_m"].as_f64().expect("ATE") - ate).abs() < 1e-5);
     assert_eq!(e["matched"], 100);
 }
+
+#[test]
+fn a_live_run_is_tracked_and_its_trajectory_written() {
+    let work = tempfile::tempdir().expect("tempdir");
+    let cloud = common::Cloud::start_with(work.path(), &["--localize"]);
+    let token = common::token_file(work.path());
+    let out = common::stream(&cloud, &fixture(), &token, 77);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let traj = cloud.out.join("robot/run-77/trajectory.txt");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let poses = loop {
+        let n = std::fs::read_to_string(&traj)
+            .map(|t| t.lines().filter(|l| !l.starts_with('#')).count())
+            .unwrap_or(0);
+        if n == 5 || std::time::Instant::now() > deadline {
+            break n;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert_eq!(poses, 5, "poses in {}", traj.display());
+    // The live file reads as a TUM trajectory with the dump's stamps.
+    let written = semlink_cloud_stamps(&traj);
+    let sent: Vec<u64> = TumDump::open(fixture())
+        .expect("fixture")
+        .associated_stamps()
+        .into_iter()
+        .map(|(rgb, _)| rgb)
+        .collect();
+    assert_eq!(written, sent);
+}
+
+fn semlink_cloud_stamps(path: &Path) -> Vec<u64> {
+    semlink_rgbd::tum::read_groundtruth(path)
+        .expect("TUM trajectory")
+        .iter()
+        .map(|p| p.stamp_ns)
+        .collect()
+}

@@ -8,6 +8,7 @@ pub mod features;
 pub mod graph;
 pub mod icp;
 pub mod offline;
+pub mod sink;
 pub mod thread;
 pub mod tracker;
 pub mod trajectory;
