@@ -6,6 +6,8 @@
 #   cross/build-edge.sh --openni2  glibc (dynamic) aarch64-unknown-linux-gnu binary with
 #                                  V4L2 + OpenNI2: OpenNI2 is a glibc C++ library that
 #                                  dlopen()s its drivers, so it cannot be linked statically.
+#                                  Linked by cargo-zigbuild against glibc 2.27 symbols, so
+#                                  it runs on JetPack 4 / Ubuntu 18.04 (the TX2's) and later.
 #                                  target/aarch64-unknown-linux-gnu/release/semlink-edge
 #
 # Installs what it needs first (Debian's cross gcc, qemu-user-static, the rustup
@@ -19,7 +21,7 @@ variant=static
 case "${1:-}" in
   "") ;;
   --openni2) variant=openni2 ;;
-  -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+  -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
   *) echo "usage: $0 [--openni2]" >&2; exit 2 ;;
 esac
 
@@ -37,6 +39,8 @@ if [ "$variant" = openni2 ]; then
     as_root apt-get update -qq
   fi
   dpkg -s libopenni2-dev:arm64 >/dev/null 2>&1 || need_pkgs+=(libopenni2-dev:arm64)
+  # cargo-zigbuild brings zig, whose linker targets an older glibc than Debian's.
+  command -v cargo-zigbuild >/dev/null || python3 -m pip install --quiet --disable-pip-version-check cargo-zigbuild
 fi
 if [ ${#need_pkgs[@]} -gt 0 ]; then
   echo "installing ${need_pkgs[*]}" >&2
@@ -64,7 +68,11 @@ export "BINDGEN_EXTRA_CLANG_ARGS_${tgt}=-I/usr/aarch64-linux-gnu/include"
 export CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1 \
   CARGO_PROFILE_RELEASE_STRIP=symbols CARGO_PROFILE_RELEASE_DEBUG=false
 
-cargo build --release --locked --target "$target" -p semlink-edge --features "$features"
+if [ "$variant" = static ]; then
+  cargo build --release --locked --target "$target" -p semlink-edge --features "$features"
+else
+  cargo zigbuild --release --locked --target "$target.2.27" -p semlink-edge --features "$features"
+fi
 
 built="$CARGO_TARGET_DIR/$target/release/semlink-edge"
 out="target/$target/release/semlink-edge"

@@ -133,3 +133,56 @@ fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
         std::fs::metadata(&bin).map(|m| m.len()).unwrap_or(0)
     );
 }
+
+/// The glibc build with OpenNI2 (`cross/build-edge.sh --openni2`): it loads
+/// the arm64 libOpenNI2 and runs, under qemu with Debian's arm64 sysroot, and
+/// asks for no glibc newer than JetPack 4's 2.27.
+#[test]
+fn glibc_openni2_build_loads_and_runs_under_qemu() {
+    let bin = common::repo_root().join("target/aarch64-unknown-linux-gnu/release/semlink-edge");
+    let sysroot = PathBuf::from("/usr/aarch64-linux-gnu");
+    let (Some(qemu), true, true) = (qemu(), bin.is_file(), sysroot.is_dir()) else {
+        assert!(
+            !required(),
+            "SEMLINK_REQUIRE_AARCH64=1 but {} or qemu or {} is missing (run cross/build-edge.sh --openni2)",
+            bin.display(),
+            sysroot.display()
+        );
+        eprintln!("SKIPPED: no glibc aarch64 build (cross/build-edge.sh --openni2)");
+        return;
+    };
+    let symbols = Command::new("aarch64-linux-gnu-objdump")
+        .arg("-T")
+        .arg(&bin)
+        .output();
+    if let Ok(symbols) = symbols {
+        let text = String::from_utf8_lossy(&symbols.stdout);
+        let newest = text
+            .split(|c: char| c.is_whitespace() || c == '(' || c == ')')
+            .filter_map(|w| w.strip_prefix("GLIBC_"))
+            .filter_map(|v| {
+                let mut it = v.split('.').map(|p| p.parse::<u32>().ok());
+                Some((it.next()??, it.next().flatten().unwrap_or(0)))
+            })
+            .max();
+        assert!(
+            newest.is_some_and(|v| v <= (2, 27)),
+            "needs glibc {newest:?}"
+        );
+    }
+    let out = Command::new(qemu)
+        .args(["-cpu", "cortex-a57", "-L"])
+        .arg(&sysroot)
+        .arg(&bin)
+        .args(["bench", "--frames", "1", "--json", "--dump"])
+        .arg(fixture())
+        .output()
+        .expect("run qemu");
+    assert!(
+        out.status.success(),
+        "glibc aarch64 edge failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let b: serde_json::Value = serde_json::from_slice(&out.stdout).expect("bench JSON");
+    assert_eq!(b["frames"], 1);
+}
