@@ -1,4 +1,4 @@
-//! The localization thread: RGB-D tracking, keyframes, relocalization and
+//! Localization: RGB-D tracking, keyframes, relocalization and
 //! loop closure on decoded frames ([`tracker`]), trajectories as TUM files
 //! ([`trajectory`]) and their evaluation against ground truth ([`evaluate`]).
 
@@ -7,13 +7,9 @@ pub mod evaluate;
 pub mod features;
 pub mod graph;
 pub mod icp;
-pub mod offline;
-pub mod sink;
-pub mod thread;
 pub mod tracker;
 pub mod trajectory;
 
 pub use evaluate::{evaluate, TrajectoryError};
-pub use thread::{spawn, LocalizerEvent, LocalizerInput};
 pub use tracker::{TrackOutput, TrackState, Tracker, TrackerConfig};
 pub use trajectory::{read_tum, write_tum, StampedPose};

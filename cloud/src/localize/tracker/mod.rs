@@ -15,15 +15,18 @@
 
 use std::time::Instant;
 
-use image::GrayImage;
 use nalgebra::{Isometry3, Point2, Point3};
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
+mod loop_closing;
+
+use loop_closing::thumbnail;
+
 use super::camera::Camera;
 use super::features::{pnp_ransac, CvResult, Features, Matcher, OrbExtractor};
-use super::graph::{self, Edge};
+use super::graph::Edge;
 use super::icp::{self, Surface, UndistortGrid};
 use super::trajectory::StampedPose;
 
@@ -138,20 +141,8 @@ pub struct Tracker {
     loops: usize,
 }
 
-/// 32x24 zero-mean unit-norm thumbnail: a cheap global descriptor whose dot
-/// product is the normalized cross-correlation of two views.
-fn thumbnail(gray: &GrayImage) -> Vec<f32> {
-    let small = image::imageops::resize(gray, 32, 24, image::imageops::FilterType::Triangle);
-    let v: Vec<f32> = small.as_raw().iter().map(|&p| f32::from(p)).collect();
-    let mean = v.iter().sum::<f32>() / v.len() as f32;
-    let centred: Vec<f32> = v.iter().map(|x| x - mean).collect();
-    let norm = centred.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
-    centred.iter().map(|x| x / norm).collect()
-}
-
-fn similarity(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
+/// Fewer ORB features than this make a poor keyframe.
+const MIN_KEYFRAME_FEATURES: usize = 50;
 
 /// What one frame brings to the tracker.
 struct FrameData {
@@ -239,15 +230,7 @@ impl Tracker {
         if frame.depth.dimensions() != frame.rgb.dimensions() {
             return self.lose(stamp, "colour and depth sizes differ".into(), started);
         }
-        let camera = match &self.camera {
-            Some(c) => c.clone(),
-            None => {
-                let c = Camera::new(intrinsics, frame.width(), frame.height());
-                self.grid = Some(UndistortGrid::new(&c));
-                self.camera = Some(c.clone());
-                c
-            }
-        };
+        let camera = self.camera_for(intrinsics, frame);
         let valid = frame.depth.as_raw().iter().filter(|&&d| d != 0).count();
         if valid * 20 < frame.depth.as_raw().len() {
             return self.lose(stamp, format!("no depth ({valid} valid pixels)"), started);
@@ -257,104 +240,91 @@ impl Tracker {
             Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
         };
         if self.keyframes.is_empty() {
-            if data.features.len() < 50 {
-                let n = data.features.len();
-                return self.lose(stamp, format!("too few features to start ({n})"), started);
-            }
-            self.add_keyframe(stamp, Isometry3::identity(), data, usize::MAX);
-            self.frames.push(FrameRecord {
-                stamp_ns: stamp,
-                keyframe: 0,
-                relative: Isometry3::identity(),
-            });
-            return TrackOutput {
-                stamp_ns: stamp,
-                pose: Some(Isometry3::identity()),
-                state: TrackState::Initialized,
-                why: None,
-                inliers: 0,
-                keyframe: Some(0),
-                loop_closed: false,
-                ms: started.elapsed().as_secs_f64() * 1e3,
-            };
+            self.initialize(stamp, data, started)
+        } else {
+            self.track_frame(&camera, stamp, data, started)
         }
+    }
 
-        let reference = self.reference;
-        let tracked = self.estimate(&camera, reference, &data, Some(self.last_relative));
-        let (reference, relative, inliers, mut state) = match tracked {
-            Some((rel, inl, depth_only)) => (
-                reference,
-                rel,
-                inl,
-                if depth_only {
+    /// The camera of the first frame (a stream keeps its intrinsics).
+    fn camera_for(&mut self, intrinsics: &Intrinsics, frame: &RgbdFrame) -> Camera {
+        if let Some(c) = &self.camera {
+            return c.clone();
+        }
+        let c = Camera::new(intrinsics, frame.width(), frame.height());
+        self.grid = Some(UndistortGrid::new(&c));
+        self.camera = Some(c.clone());
+        c
+    }
+
+    /// The first frame with enough texture becomes keyframe 0 and the world frame.
+    fn initialize(&mut self, stamp: u64, data: FrameData, started: Instant) -> TrackOutput {
+        if data.features.len() < MIN_KEYFRAME_FEATURES {
+            let n = data.features.len();
+            return self.lose(stamp, format!("too few features to start ({n})"), started);
+        }
+        self.add_keyframe(stamp, Isometry3::identity(), data);
+        self.frames.push(FrameRecord {
+            stamp_ns: stamp,
+            keyframe: 0,
+            relative: Isometry3::identity(),
+        });
+        TrackOutput {
+            stamp_ns: stamp,
+            pose: Some(Isometry3::identity()),
+            state: TrackState::Initialized,
+            why: None,
+            inliers: 0,
+            keyframe: Some(0),
+            loop_closed: false,
+            ms: started.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+
+    fn track_frame(&mut self, camera: &Camera, stamp: u64, data: FrameData, started: Instant) -> TrackOutput {
+        let tracked = self.estimate(camera, self.reference, &data, Some(self.last_relative));
+        let (reference, relative, inliers, state) = match tracked {
+            Some((rel, inl, depth_only)) => {
+                let state = if depth_only {
                     TrackState::TrackedDepthOnly
                 } else {
                     TrackState::Tracked
-                },
-            ),
-            None => match self.relocalize(&camera, &data) {
+                };
+                (self.reference, rel, inl, state)
+            }
+            None => match self.relocalize(camera, &data) {
                 Some((kf, rel, inl)) => (kf, rel, inl, TrackState::Relocalized),
                 None => {
                     let n = data.features.len();
-                    return self.lose(
-                        stamp,
-                        format!("tracking lost ({n} features; no keyframe verifies)"),
-                        started,
-                    );
+                    let why = format!("tracking lost ({n} features; no keyframe verifies)");
+                    return self.lose(stamp, why, started);
                 }
             },
         };
         self.reference = reference;
-        let pose = self.keyframes[reference].pose * relative;
-        let mut keyframe = None;
-        let mut loop_closed = false;
-        let kf = &self.keyframes[reference];
-        let moved = relative.translation.vector.norm() > self.cfg.keyframe_max_translation_m
-            || relative.rotation.angle().to_degrees() > self.cfg.keyframe_max_rotation_deg;
-        let weak = state == TrackState::Tracked
-            && (inliers as f64)
-                < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
-        if state == TrackState::Tracked && kf.reference_inliers == 0 {
+        if state == TrackState::Tracked && self.keyframes[reference].reference_inliers == 0 {
             self.keyframes[reference].reference_inliers = inliers;
         }
-        let record_kf;
-        let record_rel;
-        if (moved || weak) && data.features.len() >= 50 {
-            let id = self.add_keyframe(stamp, pose, data, reference);
-            self.edges.push(Edge {
-                from: reference,
-                to: id,
-                relative,
-                is_loop: false,
-            });
-            keyframe = Some(id);
-            state = if state == TrackState::Tracked {
-                TrackState::NewKeyframe
+        let (record_kf, record_rel, keyframe, state, loop_closed) =
+            if self.needs_keyframe(relative, inliers, state) && data.features.len() >= MIN_KEYFRAME_FEATURES {
+                let id = self.insert_keyframe(stamp, reference, relative, data);
+                let state = if state == TrackState::Tracked {
+                    TrackState::NewKeyframe
+                } else {
+                    state
+                };
+                let closed = self.close_loop(camera, id);
+                (id, Isometry3::identity(), Some(id), state, closed)
             } else {
-                state
+                self.last_relative = relative;
+                (reference, relative, None, state, false)
             };
-            self.reference = id;
-            self.last_relative = Isometry3::identity();
-            loop_closed = self.close_loop(&camera, id);
-            record_kf = id;
-            record_rel = Isometry3::identity();
-        } else {
-            self.last_relative = relative;
-            record_kf = reference;
-            record_rel = relative;
-        }
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
             keyframe: record_kf,
             relative: record_rel,
         });
-        tracing::debug!(
-            frame = self.frames.len() - 1,
-            ?state,
-            inliers,
-            reference,
-            "tracked"
-        );
+        tracing::debug!(frame = self.frames.len() - 1, ?state, inliers, reference, "tracked");
         TrackOutput {
             stamp_ns: stamp,
             pose: Some(self.keyframes[record_kf].pose * record_rel),
@@ -365,6 +335,31 @@ impl Tracker {
             loop_closed,
             ms: started.elapsed().as_secs_f64() * 1e3,
         }
+    }
+
+    /// The view has moved on from the reference keyframe, or is about to lose it.
+    fn needs_keyframe(&self, relative: Isometry3<f64>, inliers: usize, state: TrackState) -> bool {
+        let kf = &self.keyframes[self.reference];
+        let moved = relative.translation.vector.norm() > self.cfg.keyframe_max_translation_m
+            || relative.rotation.angle().to_degrees() > self.cfg.keyframe_max_rotation_deg;
+        let weak = state == TrackState::Tracked
+            && (inliers as f64) < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
+        moved || weak
+    }
+
+    /// A new keyframe at the frame, with its odometry edge; it becomes the reference.
+    fn insert_keyframe(&mut self, stamp: u64, reference: usize, relative: Isometry3<f64>, data: FrameData) -> usize {
+        let pose = self.keyframes[reference].pose * relative;
+        let id = self.add_keyframe(stamp, pose, data);
+        self.edges.push(Edge {
+            from: reference,
+            to: id,
+            relative,
+            is_loop: false,
+        });
+        self.reference = id;
+        self.last_relative = Isometry3::identity();
+        id
     }
 
     fn frame_data(&mut self, camera: &Camera, frame: &RgbdFrame) -> CvResult<FrameData> {
@@ -399,13 +394,7 @@ impl Tracker {
         })
     }
 
-    fn add_keyframe(
-        &mut self,
-        stamp_ns: u64,
-        pose: Isometry3<f64>,
-        data: FrameData,
-        _from: usize,
-    ) -> usize {
+    fn add_keyframe(&mut self, stamp_ns: u64, pose: Isometry3<f64>, data: FrameData) -> usize {
         self.keyframes.push(Keyframe {
             stamp_ns,
             pose,
@@ -485,105 +474,4 @@ impl Tracker {
         Some((r.cur_from_ref, r.inliers))
     }
 
-    fn ranked_candidates(&self, thumb: &[f32], exclude_from: usize) -> Vec<(usize, f32)> {
-        let mut c: Vec<(usize, f32)> = self.keyframes[..exclude_from.min(self.keyframes.len())]
-            .iter()
-            .enumerate()
-            .map(|(i, k)| (i, similarity(thumb, &k.thumbnail)))
-            .collect();
-        c.sort_by(|a, b| b.1.total_cmp(&a.1));
-        c
-    }
-
-    fn relocalize(
-        &self,
-        camera: &Camera,
-        data: &FrameData,
-    ) -> Option<(usize, Isometry3<f64>, usize)> {
-        for (kf, _) in self
-            .ranked_candidates(&data.thumbnail, self.keyframes.len())
-            .into_iter()
-            .take(5)
-        {
-            if let Some((cur_from_ref, inliers)) =
-                self.pnp_against(camera, &self.keyframes[kf], data)
-            {
-                if inliers >= self.cfg.min_inliers * 2 {
-                    return Some((kf, cur_from_ref.inverse(), inliers));
-                }
-            }
-        }
-        None
-    }
-
-    /// Looks for a loop at the new keyframe `id`; optimizes the graph if found.
-    fn close_loop(&mut self, camera: &Camera, id: usize) -> bool {
-        if !self.cfg.loop_closure || id < self.cfg.loop_min_gap {
-            return false;
-        }
-        let candidates = self.ranked_candidates(
-            &self.keyframes[id].thumbnail,
-            id + 1 - self.cfg.loop_min_gap,
-        );
-        let new = &self.keyframes[id];
-        let data = FrameData {
-            features: Features {
-                keypoints: new.features.keypoints.clone(),
-                descriptors: new.features.descriptors.clone(),
-            },
-            points: new.points.clone(),
-            surface: Surface {
-                cols: new.surface.cols,
-                rows: new.surface.rows,
-                points: new.surface.points.clone(),
-                normals: new.surface.normals.clone(),
-            },
-            thumbnail: new.thumbnail.clone(),
-        };
-        for (cand, sim) in candidates.into_iter().take(3) {
-            if sim < self.cfg.loop_min_similarity {
-                break;
-            }
-            let Some((cur_from_ref, inliers)) =
-                self.pnp_against(camera, &self.keyframes[cand], &data)
-            else {
-                continue;
-            };
-            if inliers < self.cfg.loop_min_inliers {
-                continue;
-            }
-            let initial = cur_from_ref.inverse();
-            let relative = icp::align(
-                camera,
-                &self.keyframes[cand].surface,
-                &data.surface,
-                initial,
-                10,
-            )
-            .filter(|r| r.rmse_m < 0.02)
-            .map_or(initial, |r| r.pose);
-            self.edges.push(Edge {
-                from: cand,
-                to: id,
-                relative,
-                is_loop: true,
-            });
-            let poses: Vec<Isometry3<f64>> = self.keyframes.iter().map(|k| k.pose).collect();
-            if let Some(optimized) = graph::optimize(&poses, &self.edges) {
-                for (k, p) in self.keyframes.iter_mut().zip(optimized) {
-                    k.pose = p;
-                }
-            }
-            self.loops += 1;
-            tracing::info!(
-                keyframe = id,
-                with = cand,
-                inliers,
-                similarity = sim,
-                "loop closed"
-            );
-            return true;
-        }
-        false
-    }
 }

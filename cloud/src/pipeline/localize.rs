@@ -9,8 +9,8 @@ use std::thread::JoinHandle;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 
-use super::tracker::{LostFrame, TrackOutput, Tracker, TrackerConfig};
-use super::trajectory::StampedPose;
+use crate::localize::tracker::{LostFrame, TrackOutput, Tracker, TrackerConfig};
+use crate::localize::trajectory::StampedPose;
 
 pub struct LocalizerInput {
     pub frame: RgbdFrame,

@@ -8,10 +8,10 @@ use serde::Serialize;
 use semlink_rgbd::color::{ColorCodec, JpegCodec};
 use semlink_rgbd::tum::TumDump;
 
-use super::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
-use super::thread::{spawn, LocalizerEvent, LocalizerInput};
-use super::tracker::{LostFrame, TrackState, TrackerConfig};
-use super::trajectory::{write_tum, StampedPose};
+use super::localize::{spawn, LocalizerEvent, LocalizerInput};
+use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
+use crate::localize::tracker::{LostFrame, TrackState, TrackerConfig};
+use crate::localize::trajectory::{write_tum, StampedPose};
 use crate::{CloudError, CloudResult};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]

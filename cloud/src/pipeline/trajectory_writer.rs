@@ -6,10 +6,10 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
 
-use super::thread::LocalizerEvent;
-use super::trajectory::{format_line, write_tum, StampedPose};
+use super::localize::LocalizerEvent;
+use crate::localize::trajectory::{format_line, write_tum, StampedPose};
 
-pub fn spawn_trajectory_writer(
+pub fn spawn(
     dir: PathBuf,
     events: Receiver<LocalizerEvent>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {

@@ -7,6 +7,10 @@
 //! `trajectory.txt`. Shutdown: the worker ends when every sender is dropped,
 //! flushing the aligner.
 
+pub mod localize;
+pub mod offline;
+pub mod trajectory_writer;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -17,7 +21,7 @@ use tokio::sync::mpsc;
 
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
-use crate::localize::{self, LocalizerInput, TrackerConfig};
+use crate::localize::TrackerConfig;
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
@@ -77,7 +81,7 @@ impl Pipelines {
         let localizer = if self.localize {
             let loc = localize::spawn(TrackerConfig::default(), 8)
                 .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
-            localize::sink::spawn_trajectory_writer(handle.dump_dir.clone(), loc.events)
+            trajectory_writer::spawn(handle.dump_dir.clone(), loc.events)
                 .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
             Some(loc.input)
         } else {
@@ -104,7 +108,7 @@ struct RunWorker {
     decoder: Option<(Arc<SessionFormat>, FrameDecoder)>,
     aligner: FrameAligner,
     recorder: DumpRecorder,
-    localizer: Option<std::sync::mpsc::SyncSender<LocalizerInput>>,
+    localizer: Option<std::sync::mpsc::SyncSender<localize::LocalizerInput>>,
     last_sequence: Arc<AtomicU64>,
     metrics: Arc<Metrics>,
 }
@@ -187,7 +191,7 @@ impl RunWorker {
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
             if let Some(tx) = &self.localizer {
-                let input = LocalizerInput {
+                let input = localize::LocalizerInput {
                     frame: pair,
                     intrinsics: decoded.intrinsics.clone(),
                 };
