@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
-use semlink_cloud::pipeline::offline::{track_dump, TrackCodec};
 use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
+use semlink_cloud::pipeline::offline::{track_dump, TrackCodec};
 use semlink_cloud::server::{serve, ServerConfig};
 
 #[derive(Parser)]

@@ -104,8 +104,14 @@ fn relative_errors(
 
 pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> TrajectoryError {
     let pairs = associate(gt, est, max_diff_ns);
-    let g: Vec<Isometry3<f64>> = pairs.iter().map(|&(i, _)| gt[i].pose).collect();
-    let e: Vec<Isometry3<f64>> = pairs.iter().map(|&(_, j)| est[j].pose).collect();
+    let g: Vec<Isometry3<f64>> = pairs
+        .iter()
+        .map(|&(i, _)| gt[i].world_from_camera)
+        .collect();
+    let e: Vec<Isometry3<f64>> = pairs
+        .iter()
+        .map(|&(_, j)| est[j].world_from_camera)
+        .collect();
     let stamps: Vec<u64> = pairs.iter().map(|&(i, _)| gt[i].stamp_ns).collect();
     let pg: Vec<Point3<f64>> = g
         .iter()
@@ -186,7 +192,7 @@ mod tests {
         (0..n)
             .map(|i| StampedPose {
                 stamp_ns: 1_000_000_000_000 + offset_ns + i as u64 * dt_ns,
-                pose: f(i as f64 * dt_ns as f64 * 1e-9),
+                world_from_camera: f(i as f64 * dt_ns as f64 * 1e-9),
             })
             .collect()
     }
@@ -205,7 +211,7 @@ mod tests {
         let est: Vec<StampedPose> = traj(90, 33_333_333, 4_000_000, path)
             .into_iter()
             .map(|p| StampedPose {
-                pose: world * p.pose,
+                world_from_camera: world * p.world_from_camera,
                 ..p
             })
             .collect();
@@ -226,7 +232,8 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, p)| StampedPose {
-                pose: p.pose * Translation3::new(if i % 2 == 0 { 0.01 } else { -0.01 }, 0.0, 0.0),
+                world_from_camera: p.world_from_camera
+                    * Translation3::new(if i % 2 == 0 { 0.01 } else { -0.01 }, 0.0, 0.0),
                 ..*p
             })
             .collect();

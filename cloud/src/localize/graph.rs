@@ -48,8 +48,9 @@ pub fn optimize(poses: &[Isometry3<f64>], edges: &[Edge]) -> Option<Vec<Isometry
         .iter()
         .map(|p| problem.add_variable(ManifoldType::SE3, params(p)))
         .collect();
+    // The non-panicking forms: a bad graph is a failed optimization, not a crash.
     for i in 0..6 {
-        problem.fix_variable(keys[0], i);
+        problem.try_fix_variable(keys[0], i).ok()?;
     }
     for e in edges {
         let (Some(&a), Some(&b)) = (keys.get(e.from), keys.get(e.to)) else {
@@ -58,7 +59,9 @@ pub fn optimize(poses: &[Isometry3<f64>], edges: &[Edge]) -> Option<Vec<Isometry
         let t = e.relative.translation.vector;
         let q = *e.relative.rotation.quaternion();
         let measurement = SE3::from_translation_quaternion(t, q);
-        problem.add_residual_block(&[a, b], Box::new(BetweenFactor::new(measurement)), None);
+        problem
+            .try_add_residual_block(&[a, b], Box::new(BetweenFactor::new(measurement)), None)
+            .ok()?;
     }
     let config = LevenbergMarquardtConfig::new().with_max_iterations(50);
     let mut solver = LevenbergMarquardt::with_config(config);

@@ -13,8 +13,7 @@ use crate::{CloudError, CloudResult};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StampedPose {
     pub stamp_ns: u64,
-    /// Camera to world.
-    pub pose: Isometry3<f64>,
+    pub world_from_camera: Isometry3<f64>,
 }
 
 impl From<&PoseStamped> for StampedPose {
@@ -23,7 +22,7 @@ impl From<&PoseStamped> for StampedPose {
         let [x, y, z] = p.translation;
         Self {
             stamp_ns: p.stamp_ns,
-            pose: Isometry3::from_parts(
+            world_from_camera: Isometry3::from_parts(
                 Translation3::new(x, y, z),
                 UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
             ),
@@ -37,8 +36,8 @@ pub fn read_tum(path: &Path) -> CloudResult<Vec<StampedPose>> {
 }
 
 pub fn format_line(p: &StampedPose) -> String {
-    let t = p.pose.translation.vector;
-    let q = p.pose.rotation.quaternion();
+    let t = p.world_from_camera.translation.vector;
+    let q = p.world_from_camera.rotation.quaternion();
     format!(
         "{} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6}\n",
         format_seconds(p.stamp_ns),
@@ -74,7 +73,7 @@ mod tests {
         let poses: Vec<StampedPose> = (0..5)
             .map(|i| StampedPose {
                 stamp_ns: 1_305_031_102_175_304_000 + i * 33_333_000,
-                pose: Isometry3::new(
+                world_from_camera: Isometry3::new(
                     nalgebra::Vector3::new(0.1 * i as f64, -0.2, 1.5),
                     nalgebra::Vector3::new(0.01 * i as f64, 0.3, -0.1),
                 ),
@@ -85,8 +84,17 @@ mod tests {
         assert_eq!(back.len(), 5);
         for (a, b) in poses.iter().zip(&back) {
             assert_eq!(a.stamp_ns, b.stamp_ns);
-            assert!((a.pose.translation.vector - b.pose.translation.vector).norm() < 1e-6);
-            assert!(a.pose.rotation.angle_to(&b.pose.rotation) < 1e-5);
+            assert!(
+                (a.world_from_camera.translation.vector - b.world_from_camera.translation.vector)
+                    .norm()
+                    < 1e-6
+            );
+            assert!(
+                a.world_from_camera
+                    .rotation
+                    .angle_to(&b.world_from_camera.rotation)
+                    < 1e-5
+            );
         }
     }
 }

@@ -116,9 +116,15 @@ mod tests {
         feeder.join().expect("feeder");
         let got: Vec<u64> = poses.iter().map(|p| p.stamp_ns).collect();
         assert_eq!(got, stamps);
-        assert!(poses.iter().all(|p| p.pose.is_some()), "all tracked");
+        assert!(
+            poses.iter().all(|p| p.world_from_camera.is_some()),
+            "all tracked"
+        );
         let trajectory = finished.expect("finished");
         assert_eq!(trajectory.len(), stamps.len());
-        assert_eq!(trajectory[0].pose, nalgebra::Isometry3::identity());
+        assert_eq!(
+            trajectory[0].world_from_camera,
+            nalgebra::Isometry3::identity()
+        );
     }
 }

@@ -21,7 +21,7 @@ pub fn spawn(
             for event in events {
                 match event {
                     LocalizerEvent::Pose(p) => {
-                        let Some(pose) = p.pose else {
+                        let Some(pose) = p.world_from_camera else {
                             tracing::warn!(stamp_ns = p.stamp_ns, why = p.why.as_deref().unwrap_or(""), "frame lost");
                             continue;
                         };
@@ -41,7 +41,7 @@ pub fn spawn(
                         }
                         let line = format_line(&StampedPose {
                             stamp_ns: p.stamp_ns,
-                            pose,
+                            world_from_camera: pose,
                         });
                         if let Some(f) = file.as_mut() {
                             if let Err(e) = f.write_all(line.as_bytes()).and_then(|()| f.flush()) {

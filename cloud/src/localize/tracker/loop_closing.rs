@@ -26,7 +26,6 @@ fn similarity(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-
 impl Tracker {
     fn ranked_candidates(&self, thumb: &[f32], exclude_from: usize) -> Vec<(usize, f32)> {
         let mut c: Vec<(usize, f32)> = self.keyframes[..exclude_from.min(self.keyframes.len())]

@@ -90,7 +90,7 @@ pub struct TrackOutput {
     pub stamp_ns: u64,
     /// Camera to world, `None` when lost.
     #[serde(skip)]
-    pub pose: Option<Isometry3<f64>>,
+    pub world_from_camera: Option<Isometry3<f64>>,
     pub state: TrackState,
     /// Why the frame is lost, if it is.
     pub why: Option<String>,
@@ -190,7 +190,7 @@ impl Tracker {
             .iter()
             .map(|k| StampedPose {
                 stamp_ns: k.stamp_ns,
-                pose: k.pose,
+                world_from_camera: k.pose,
             })
             .collect()
     }
@@ -201,7 +201,7 @@ impl Tracker {
             .iter()
             .map(|f| StampedPose {
                 stamp_ns: f.stamp_ns,
-                pose: self.keyframes[f.keyframe].pose * f.relative,
+                world_from_camera: self.keyframes[f.keyframe].pose * f.relative,
             })
             .collect()
     }
@@ -213,7 +213,7 @@ impl Tracker {
         });
         TrackOutput {
             stamp_ns,
-            pose: None,
+            world_from_camera: None,
             state: TrackState::Lost,
             why: Some(why),
             inliers: 0,
@@ -271,7 +271,7 @@ impl Tracker {
         });
         TrackOutput {
             stamp_ns: stamp,
-            pose: Some(Isometry3::identity()),
+            world_from_camera: Some(Isometry3::identity()),
             state: TrackState::Initialized,
             why: None,
             inliers: 0,
@@ -281,7 +281,13 @@ impl Tracker {
         }
     }
 
-    fn track_frame(&mut self, camera: &Camera, stamp: u64, data: FrameData, started: Instant) -> TrackOutput {
+    fn track_frame(
+        &mut self,
+        camera: &Camera,
+        stamp: u64,
+        data: FrameData,
+        started: Instant,
+    ) -> TrackOutput {
         let tracked = self.estimate(camera, self.reference, &data, Some(self.last_relative));
         let (reference, relative, inliers, state) = match tracked {
             Some((rel, inl, depth_only)) => {
@@ -305,29 +311,37 @@ impl Tracker {
         if state == TrackState::Tracked && self.keyframes[reference].reference_inliers == 0 {
             self.keyframes[reference].reference_inliers = inliers;
         }
-        let (record_kf, record_rel, keyframe, state, loop_closed) =
-            if self.needs_keyframe(relative, inliers, state) && data.features.len() >= MIN_KEYFRAME_FEATURES {
-                let id = self.insert_keyframe(stamp, reference, relative, data);
-                let state = if state == TrackState::Tracked {
-                    TrackState::NewKeyframe
-                } else {
-                    state
-                };
-                let closed = self.close_loop(camera, id);
-                (id, Isometry3::identity(), Some(id), state, closed)
+        let (record_kf, record_rel, keyframe, state, loop_closed) = if self
+            .needs_keyframe(relative, inliers, state)
+            && data.features.len() >= MIN_KEYFRAME_FEATURES
+        {
+            let id = self.insert_keyframe(stamp, reference, relative, data);
+            let state = if state == TrackState::Tracked {
+                TrackState::NewKeyframe
             } else {
-                self.last_relative = relative;
-                (reference, relative, None, state, false)
+                state
             };
+            let closed = self.close_loop(camera, id);
+            (id, Isometry3::identity(), Some(id), state, closed)
+        } else {
+            self.last_relative = relative;
+            (reference, relative, None, state, false)
+        };
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
             keyframe: record_kf,
             relative: record_rel,
         });
-        tracing::debug!(frame = self.frames.len() - 1, ?state, inliers, reference, "tracked");
+        tracing::debug!(
+            frame = self.frames.len() - 1,
+            ?state,
+            inliers,
+            reference,
+            "tracked"
+        );
         TrackOutput {
             stamp_ns: stamp,
-            pose: Some(self.keyframes[record_kf].pose * record_rel),
+            world_from_camera: Some(self.keyframes[record_kf].pose * record_rel),
             state,
             why: None,
             inliers,
@@ -343,12 +357,19 @@ impl Tracker {
         let moved = relative.translation.vector.norm() > self.cfg.keyframe_max_translation_m
             || relative.rotation.angle().to_degrees() > self.cfg.keyframe_max_rotation_deg;
         let weak = state == TrackState::Tracked
-            && (inliers as f64) < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
+            && (inliers as f64)
+                < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
         moved || weak
     }
 
     /// A new keyframe at the frame, with its odometry edge; it becomes the reference.
-    fn insert_keyframe(&mut self, stamp: u64, reference: usize, relative: Isometry3<f64>, data: FrameData) -> usize {
+    fn insert_keyframe(
+        &mut self,
+        stamp: u64,
+        reference: usize,
+        relative: Isometry3<f64>,
+        data: FrameData,
+    ) -> usize {
         let pose = self.keyframes[reference].pose * relative;
         let id = self.add_keyframe(stamp, pose, data);
         self.edges.push(Edge {
@@ -473,5 +494,4 @@ impl Tracker {
         let r = pnp_ransac(camera, &object, &image).ok()??;
         Some((r.cur_from_ref, r.inliers))
     }
-
 }
