@@ -84,9 +84,12 @@ impl Uplink for UplinkService {
         let _ = out_tx
             .send(Ok(downlink(downlink_message::Msg::Accepted(accepted))))
             .await;
+        let pipelines = Arc::clone(&self.pipelines);
+        let (robot_id, run_id) = (hello.robot_id.clone(), hello.run_id);
         tokio::spawn(async move {
             relay(inbound, run, format, &session, out_tx).await;
             session.stats.active.store(false, Ordering::Relaxed);
+            pipelines.detach(&robot_id, run_id);
             tracing::info!(session = %session.session_id, "session ended");
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(out_rx))))

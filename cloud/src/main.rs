@@ -38,6 +38,10 @@ enum Command {
         /// Track each run (localization thread) and write its trajectory.txt.
         #[arg(long)]
         localize: bool,
+        /// Seconds without a session after which a run is finished: its worker
+        /// ends and its final trajectory is written (a later reconnect starts afresh).
+        #[arg(long, default_value_t = 60)]
+        run_idle_s: u64,
     },
     /// Track a recorded dump offline (through a colour codec) and write the trajectory.
     Track {
@@ -145,6 +149,7 @@ fn main() -> Result<()> {
             max_diff_ms,
             models,
             localize,
+            run_idle_s,
         } => {
             let token = std::fs::read_to_string(&token_file)
                 .with_context(|| format!("reading token file {}", token_file.display()))?;
@@ -181,6 +186,7 @@ fn main() -> Result<()> {
                     max_diff_ns: (max_diff_ms * 1e6) as u64,
                     models,
                     localize,
+                    run_idle: std::time::Duration::from_secs(run_idle_s),
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")
             })

@@ -26,6 +26,8 @@ pub struct ServerConfig {
     pub models: Option<PathBuf>,
     /// Track every run's frames and write OUT/<robot>/run-<id>/trajectory.txt.
     pub localize: bool,
+    /// A run no session has fed for this long is finished (its worker ends).
+    pub run_idle: std::time::Duration,
 }
 
 /// Serves until `shutdown` resolves, then finishes open streams.
@@ -45,6 +47,16 @@ pub async fn serve(
         Arc::clone(&metrics),
         cfg.localize,
     ));
+    {
+        let pipelines = Arc::clone(&pipelines);
+        let idle = cfg.run_idle;
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+                pipelines.reap(idle);
+            }
+        });
+    }
     let uplink = UplinkService {
         auth: auth.clone(),
         pipelines,

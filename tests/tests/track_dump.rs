@@ -129,7 +129,7 @@ fn tum_excerpt_tracks_within_a_few_centimetres() {
 #[test]
 fn a_live_run_is_tracked_and_its_trajectory_written() {
     let work = tempfile::tempdir().expect("tempdir");
-    let cloud = common::Cloud::start_with(work.path(), &["--localize"]);
+    let cloud = common::Cloud::start_with(work.path(), &["--localize", "--run-idle-s", "1"]);
     let token = common::token_file(work.path());
     let out = common::stream(&cloud, &fixture(), &token, 77);
     assert!(
@@ -158,6 +158,25 @@ fn a_live_run_is_tracked_and_its_trajectory_written() {
         .map(|(rgb, _)| rgb)
         .collect();
     assert_eq!(written, sent);
+    // Once the run has been idle, its worker ends and the localization
+    // thread rewrites the file with the optimized trajectory.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let rewritten = loop {
+        let head = std::fs::read_to_string(&traj).unwrap_or_default();
+        if head.starts_with("# semlink-cloud trajectory after loop closure") {
+            break true;
+        }
+        if std::time::Instant::now() > deadline {
+            break false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(
+        rewritten,
+        "{} not rewritten after the run ended",
+        traj.display()
+    );
+    assert_eq!(semlink_cloud_stamps(&traj), sent);
 }
 
 fn semlink_cloud_stamps(path: &Path) -> Vec<u64> {

@@ -15,6 +15,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use semlink_proto::pb;
 use tokio::sync::mpsc;
@@ -47,7 +48,14 @@ pub struct Pipelines {
     max_diff_ns: u64,
     metrics: Arc<Metrics>,
     localize: bool,
-    runs: Mutex<HashMap<(String, u64), RunHandle>>,
+    runs: Mutex<HashMap<(String, u64), RunEntry>>,
+}
+
+/// A run's worker, how many sessions feed it, and since when none has.
+struct RunEntry {
+    handle: RunHandle,
+    sessions: usize,
+    idle_since: Option<Instant>,
 }
 
 impl Pipelines {
@@ -62,12 +70,14 @@ impl Pipelines {
     }
 
     /// The worker of this edge run, started on first use; a reconnecting
-    /// edge finds the same worker and its dedup state.
+    /// edge finds the same worker and its dedup state. Pair with [`Self::detach`].
     pub fn run(&self, robot_id: &str, run_id: u64) -> CloudResult<RunHandle> {
         let mut runs = self.runs.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(h) = runs.get(&(robot_id.to_string(), run_id)) {
-            if !h.jobs.is_closed() {
-                return Ok(h.clone());
+        if let Some(entry) = runs.get_mut(&(robot_id.to_string(), run_id)) {
+            if !entry.handle.jobs.is_closed() {
+                entry.sessions += 1;
+                entry.idle_since = None;
+                return Ok(entry.handle.clone());
             }
         }
         let (tx, rx) = mpsc::channel(16);
@@ -99,8 +109,42 @@ impl Pipelines {
             .name(format!("run-{robot_id}-{run_id}"))
             .spawn(move || worker.run(rx))
             .map_err(|e| CloudError::Internal(format!("cannot start worker: {e}")))?;
-        runs.insert((robot_id.to_string(), run_id), handle.clone());
+        runs.insert(
+            (robot_id.to_string(), run_id),
+            RunEntry {
+                handle: handle.clone(),
+                sessions: 1,
+                idle_since: None,
+            },
+        );
         Ok(handle)
+    }
+
+    /// A session of this run ended.
+    pub fn detach(&self, robot_id: &str, run_id: u64) {
+        let mut runs = self.runs.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(entry) = runs.get_mut(&(robot_id.to_string(), run_id)) {
+            entry.sessions = entry.sessions.saturating_sub(1);
+            if entry.sessions == 0 {
+                entry.idle_since = Some(Instant::now());
+            }
+        }
+    }
+
+    /// Ends the workers of runs no session has fed for `idle`: their senders
+    /// drop, the worker flushes and stops, and its localization thread writes
+    /// the run's final trajectory. An edge reconnecting later starts afresh.
+    pub fn reap(&self, idle: Duration) -> usize {
+        let mut runs = self.runs.lock().unwrap_or_else(|e| e.into_inner());
+        let before = runs.len();
+        runs.retain(|(robot, run), entry| {
+            let keep = entry.idle_since.is_none_or(|t| t.elapsed() < idle);
+            if !keep {
+                tracing::info!(%robot, run, "run idle: ending its worker");
+            }
+            keep
+        });
+        before - runs.len()
     }
 }
 
