@@ -110,8 +110,10 @@ fn tum_excerpt_tracks_within_a_few_centimetres() {
     assert_eq!(report["lost_frames"], 0, "{report}");
     let ate = report["error"]["ate_rmse_m"].as_f64().expect("ATE");
     eprintln!("tum_fr1_rpy_head raw: ATE {ate:.4} m, report {report}");
-    // Measured 2.6 cm; a regression past 5 cm fails.
+    // Measured 2.3 cm; a regression past 5 cm fails.
     assert!(ate < 0.05, "ATE {ate}");
+    // The rpy excerpt turns back over its start: the loop-closing thread finds it.
+    assert!(report["loops_closed"].as_u64() >= Some(1), "{report}");
     // The file it wrote evaluates to the same numbers.
     let res = Command::new(bin("semlink-cloud"))
         .args(["eval-trajectory", "--json", "--gt"])

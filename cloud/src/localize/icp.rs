@@ -33,6 +33,7 @@ impl UndistortGrid {
 }
 
 /// An organised vertex + normal map of one depth image, on the STEP grid.
+#[derive(Clone)]
 pub struct Surface {
     pub cols: u32,
     pub rows: u32,

@@ -9,7 +9,9 @@ use std::thread::JoinHandle;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 
-use crate::localize::tracker::{LostFrame, TrackOutput, Tracker, TrackerConfig};
+use crate::localize::tracker::{
+    LoopCloser, LoopJob, LoopResult, LostFrame, TrackOutput, Tracker, TrackerConfig,
+};
 use crate::localize::trajectory::StampedPose;
 
 pub struct LocalizerInput {
@@ -41,6 +43,29 @@ pub struct Localizer {
 pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> {
     let (input, rx) = mpsc::sync_channel::<LocalizerInput>(capacity);
     let (tx, events) = mpsc::sync_channel::<LocalizerEvent>(capacity);
+    let (job_tx, job_rx) = mpsc::channel::<LoopJob>();
+    let (loop_tx, loop_rx) = mpsc::channel::<LoopResult>();
+    // ORB-SLAM's split: loop closing beside tracking, so that a keyframe's
+    // loop search and graph optimization do not hold up the next frame.
+    let loop_cfg = cfg.clone();
+    std::thread::Builder::new()
+        .name("loop-closing".into())
+        .spawn(move || {
+            let mut closer = match LoopCloser::new(loop_cfg) {
+                Ok(c) => c,
+                Err(e) => {
+                    tracing::error!(error = %e, "cannot start loop closing");
+                    return;
+                }
+            };
+            for job in job_rx {
+                if let Some(result) = closer.process(job) {
+                    if loop_tx.send(result).is_err() {
+                        return;
+                    }
+                }
+            }
+        })?;
     let thread = std::thread::Builder::new()
         .name("localization".into())
         .spawn(move || {
@@ -51,17 +76,32 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     return;
                 }
             };
+            let publish_moved = |tracker: &mut Tracker, result: LoopResult| {
+                tracker.apply_loop(result);
+                tx.send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
+                    .is_ok()
+            };
             for LocalizerInput { frame, intrinsics } in rx {
-                let out = tracker.track(&frame, &intrinsics);
-                let moved = out.loop_closed;
+                let mut moved = false;
+                while let Ok(result) = loop_rx.try_recv() {
+                    if !publish_moved(&mut tracker, result) {
+                        return;
+                    }
+                    moved = true;
+                }
+                let mut out = tracker.track(&frame, &intrinsics);
+                for job in tracker.take_loop_jobs() {
+                    let _ = job_tx.send(job);
+                }
+                out.loop_closed = moved;
                 if tx.send(LocalizerEvent::Pose(out)).is_err() {
                     return;
                 }
-                if moved
-                    && tx
-                        .send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
-                        .is_err()
-                {
+            }
+            // The input ended: let loop closing finish what it has.
+            drop(job_tx);
+            for result in loop_rx.iter() {
+                if !publish_moved(&mut tracker, result) {
                     return;
                 }
             }

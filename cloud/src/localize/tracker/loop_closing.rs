@@ -1,15 +1,11 @@
-//! Relocalization and loop closing: keyframes ranked by a global thumbnail
-//! descriptor, verified by PnP (+ ICP), and for a loop, pose-graph
-//! optimization of every keyframe.
+//! Relocalization: keyframes ranked by a global thumbnail descriptor and
+//! verified by PnP (the loop closer ranks its candidates the same way).
 
 use image::GrayImage;
 use nalgebra::Isometry3;
 
 use super::{FrameData, Tracker};
 use crate::localize::camera::Camera;
-use crate::localize::features::Features;
-use crate::localize::graph::{self, Edge};
-use crate::localize::icp::{self, Surface};
 
 /// 32x24 zero-mean unit-norm thumbnail: a cheap global descriptor whose dot
 /// product is the normalized cross-correlation of two views.
@@ -22,7 +18,7 @@ pub(super) fn thumbnail(gray: &GrayImage) -> Vec<f32> {
     centred.iter().map(|x| x / norm).collect()
 }
 
-fn similarity(a: &[f32], b: &[f32]) -> f32 {
+pub(super) fn similarity(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
@@ -56,76 +52,5 @@ impl Tracker {
             }
         }
         None
-    }
-
-    /// Looks for a loop at the new keyframe `id`; optimizes the graph if found.
-    pub(super) fn close_loop(&mut self, camera: &Camera, id: usize) -> bool {
-        if !self.cfg.loop_closure || id < self.cfg.loop_min_gap {
-            return false;
-        }
-        let candidates = self.ranked_candidates(
-            &self.keyframes[id].thumbnail,
-            id + 1 - self.cfg.loop_min_gap,
-        );
-        let new = &self.keyframes[id];
-        let data = FrameData {
-            features: Features {
-                keypoints: new.features.keypoints.clone(),
-                descriptors: new.features.descriptors.clone(),
-            },
-            points: new.points.clone(),
-            surface: Surface {
-                cols: new.surface.cols,
-                rows: new.surface.rows,
-                points: new.surface.points.clone(),
-                normals: new.surface.normals.clone(),
-            },
-            thumbnail: new.thumbnail.clone(),
-        };
-        for (cand, sim) in candidates.into_iter().take(3) {
-            if sim < self.cfg.loop_min_similarity {
-                break;
-            }
-            let Some((cur_from_ref, inliers)) =
-                self.pnp_against(camera, &self.keyframes[cand], &data)
-            else {
-                continue;
-            };
-            if inliers < self.cfg.loop_min_inliers {
-                continue;
-            }
-            let initial = cur_from_ref.inverse();
-            let relative = icp::align(
-                camera,
-                &self.keyframes[cand].surface,
-                &data.surface,
-                initial,
-                10,
-            )
-            .filter(|r| r.rmse_m < 0.02)
-            .map_or(initial, |r| r.pose);
-            self.edges.push(Edge {
-                from: cand,
-                to: id,
-                relative,
-                is_loop: true,
-            });
-            let poses: Vec<Isometry3<f64>> = self.keyframes.iter().map(|k| k.pose).collect();
-            if let Some(optimized) = graph::optimize(&poses, &self.edges) {
-                for (k, p) in self.keyframes.iter_mut().zip(optimized) {
-                    k.pose = p;
-                }
-            }
-            self.loops += 1;
-            tracing::info!(
-                keyframe = id,
-                with = cand,
-                inliers,
-                similarity = sim,
-                "loop closed"
-            );
-            return true;
-        }
-        false
     }
 }

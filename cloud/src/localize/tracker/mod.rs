@@ -16,12 +16,15 @@
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Point2, Point3};
+use opencv::prelude::MatTraitConst;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
+mod loop_closer;
 mod loop_closing;
 
+pub use loop_closer::{LoopCloser, LoopJob, LoopResult};
 use loop_closing::thumbnail;
 
 use super::camera::Camera;
@@ -96,7 +99,7 @@ pub struct TrackOutput {
     pub why: Option<String>,
     pub inliers: usize,
     pub keyframe: Option<usize>,
-    /// A loop was closed at this frame: keyframe poses moved.
+    /// Keyframe poses moved (a loop closed) just before this frame.
     pub loop_closed: bool,
     pub ms: f64,
 }
@@ -132,7 +135,8 @@ pub struct Tracker {
     camera: Option<Camera>,
     grid: Option<UndistortGrid>,
     keyframes: Vec<Keyframe>,
-    edges: Vec<Edge>,
+    /// Keyframes for the loop-closing thread, taken by [`Tracker::take_loop_jobs`].
+    loop_jobs: Vec<LoopJob>,
     reference: usize,
     /// The last tracked frame relative to the reference keyframe.
     last_relative: Isometry3<f64>,
@@ -163,7 +167,7 @@ impl Tracker {
             camera: None,
             grid: None,
             keyframes: Vec::new(),
-            edges: Vec::new(),
+            loop_jobs: Vec::new(),
             reference: 0,
             last_relative: Isometry3::identity(),
             frames: Vec::new(),
@@ -263,7 +267,7 @@ impl Tracker {
             let n = data.features.len();
             return self.lose(stamp, format!("too few features to start ({n})"), started);
         }
-        self.add_keyframe(stamp, Isometry3::identity(), data);
+        self.add_keyframe(stamp, Isometry3::identity(), data, None);
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
             keyframe: 0,
@@ -321,8 +325,8 @@ impl Tracker {
             } else {
                 state
             };
-            let closed = self.close_loop(camera, id);
-            (id, Isometry3::identity(), Some(id), state, closed)
+            // Loop closing sees the keyframe through take_loop_jobs.
+            (id, Isometry3::identity(), Some(id), state, false)
         } else {
             self.last_relative = relative;
             (reference, relative, None, state, false)
@@ -371,13 +375,13 @@ impl Tracker {
         data: FrameData,
     ) -> usize {
         let pose = self.keyframes[reference].pose * relative;
-        let id = self.add_keyframe(stamp, pose, data);
-        self.edges.push(Edge {
+        let odometry = Edge {
             from: reference,
-            to: id,
+            to: self.keyframes.len(),
             relative,
             is_loop: false,
-        });
+        };
+        let id = self.add_keyframe(stamp, pose, data, Some(odometry));
         self.reference = id;
         self.last_relative = Isometry3::identity();
         id
@@ -415,7 +419,32 @@ impl Tracker {
         })
     }
 
-    fn add_keyframe(&mut self, stamp_ns: u64, pose: Isometry3<f64>, data: FrameData) -> usize {
+    fn add_keyframe(
+        &mut self,
+        stamp_ns: u64,
+        pose: Isometry3<f64>,
+        data: FrameData,
+        odometry: Option<Edge>,
+    ) -> usize {
+        let id = self.keyframes.len();
+        if self.cfg.loop_closure {
+            if let (Some(camera), Ok(descriptors)) =
+                (&self.camera, data.features.descriptors.try_clone())
+            {
+                self.loop_jobs.push(LoopJob {
+                    id,
+                    camera: camera.clone(),
+                    features: Features {
+                        keypoints: data.features.keypoints.clone(),
+                        descriptors,
+                    },
+                    points: data.points.clone(),
+                    surface: data.surface.clone(),
+                    thumbnail: data.thumbnail.clone(),
+                    odometry,
+                });
+            }
+        }
         self.keyframes.push(Keyframe {
             stamp_ns,
             pose,
@@ -425,7 +454,35 @@ impl Tracker {
             thumbnail: data.thumbnail,
             reference_inliers: 0,
         });
-        self.keyframes.len() - 1
+        id
+    }
+
+    /// New keyframes since the last call, for the loop-closing thread.
+    pub fn take_loop_jobs(&mut self) -> Vec<LoopJob> {
+        std::mem::take(&mut self.loop_jobs)
+    }
+
+    /// Takes the loop closer's optimized keyframe poses; keyframes made since
+    /// it started move with the last one it optimized.
+    pub fn apply_loop(&mut self, result: LoopResult) {
+        let n = result.corrected.len().min(self.keyframes.len());
+        if n == 0 {
+            return;
+        }
+        let old_last = self.keyframes[n - 1].pose;
+        for (k, p) in self.keyframes.iter_mut().zip(&result.corrected) {
+            k.pose = *p;
+        }
+        let shift = self.keyframes[n - 1].pose * old_last.inverse();
+        for k in &mut self.keyframes[n..] {
+            k.pose = shift * k.pose;
+        }
+        self.loops += 1;
+        tracing::info!(
+            keyframe = result.to,
+            with = result.from,
+            "loop closed: keyframe poses updated"
+        );
     }
 
     /// The frame's pose relative to keyframe `kf`: PnP on ORB matches refined
@@ -477,21 +534,36 @@ impl Tracker {
         key: &Keyframe,
         data: &FrameData,
     ) -> Option<(Isometry3<f64>, usize)> {
-        let matches = self
-            .matcher
-            .match_ratio(&data.features, &key.features, 0.8)
-            .ok()?;
-        let mut object = Vec::with_capacity(matches.len());
-        let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
-        for (q, t) in matches {
-            if let Some(p) = key.points[t] {
-                object.push(p);
-                image.push(data.features.keypoints[q]);
-            }
-        }
-        // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
-        // motion as PnP prior, 5.2 cm without.
-        let r = pnp_ransac(camera, &object, &image).ok()??;
-        Some((r.cur_from_ref, r.inliers))
+        pnp_verify(
+            &self.matcher,
+            camera,
+            &key.features,
+            &key.points,
+            &data.features,
+        )
     }
+}
+
+/// PnP of a frame's keypoints against a keyframe's 3D points:
+/// `(current from keyframe, inliers)`.
+fn pnp_verify(
+    matcher: &Matcher,
+    camera: &Camera,
+    key_features: &Features,
+    key_points: &[Option<Point3<f64>>],
+    features: &Features,
+) -> Option<(Isometry3<f64>, usize)> {
+    let matches = matcher.match_ratio(features, key_features, 0.8).ok()?;
+    let mut object = Vec::with_capacity(matches.len());
+    let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
+    for (q, t) in matches {
+        if let Some(p) = key_points.get(t).copied().flatten() {
+            object.push(p);
+            image.push(features.keypoints[q]);
+        }
+    }
+    // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
+    // motion as PnP prior, 5.2 cm without.
+    let r = pnp_ransac(camera, &object, &image).ok()??;
+    Some((r.cur_from_ref, r.inliers))
 }
