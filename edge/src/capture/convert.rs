@@ -68,6 +68,15 @@ fn check(
     Ok(())
 }
 
+/// `height` rows of `row` elements, `stride` elements apart, packed (checked by the caller).
+fn pack_rows<T: Copy>(buf: &[T], row: usize, height: u32, stride: usize) -> Vec<T> {
+    let mut out = Vec::with_capacity(row * height as usize);
+    for y in 0..height as usize {
+        out.extend_from_slice(&buf[y * stride..y * stride + row]);
+    }
+    out
+}
+
 /// Packed RGB888 rows (OpenNI2 colour, V4L2 `RGB3`), `stride` bytes apart.
 pub fn copy_rgb888_rows(
     buf: &[u8],
@@ -76,18 +85,12 @@ pub fn copy_rgb888_rows(
     stride: usize,
 ) -> Result<RgbImage, ConvertError> {
     check("RGB888", buf.len(), width, height, 3, stride)?;
-    let row = width as usize * 3;
-    let mut out = Vec::with_capacity(row * height as usize);
-    for y in 0..height as usize {
-        out.extend_from_slice(&buf[y * stride..y * stride + row]);
-    }
-    RgbImage::from_raw(width, height, out).ok_or(ConvertError::Short {
+    let out = pack_rows(buf, width as usize * 3, height, stride);
+    // Sizes were checked: from_raw cannot fail here.
+    RgbImage::from_raw(width, height, out).ok_or(ConvertError::Stride {
         what: "RGB888",
-        width,
-        height,
         stride,
-        need: row * height as usize,
-        have: buf.len(),
+        row: width as usize * 3,
     })
 }
 
@@ -99,18 +102,11 @@ pub fn copy_depth_rows(
     stride_px: usize,
 ) -> Result<DepthImage, ConvertError> {
     check("depth", buf.len(), width, height, 1, stride_px)?;
-    let row = width as usize;
-    let mut out = Vec::with_capacity(row * height as usize);
-    for y in 0..height as usize {
-        out.extend_from_slice(&buf[y * stride_px..y * stride_px + row]);
-    }
-    DepthImage::from_raw(width, height, out).ok_or(ConvertError::Short {
+    let out = pack_rows(buf, width as usize, height, stride_px);
+    DepthImage::from_raw(width, height, out).ok_or(ConvertError::Stride {
         what: "depth",
-        width,
-        height,
         stride: stride_px,
-        need: row * height as usize,
-        have: buf.len(),
+        row: width as usize,
     })
 }
 

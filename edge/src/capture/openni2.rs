@@ -127,17 +127,26 @@ fn frames_left(stream: &Stream, playback: bool) -> Option<i32> {
     playback.then(|| stream.get_number_of_frames().unwrap_or(0))
 }
 
+/// Counts one frame off a recording; `false` once it has none left.
+fn take_one(left: &mut Option<i32>) -> bool {
+    match left {
+        Some(n) if *n <= 0 => false,
+        Some(n) => {
+            *n -= 1;
+            true
+        }
+        None => true,
+    }
+}
+
 impl ColorStream for NiColor<'_> {
     fn describe(&self) -> String {
         "OpenNI2 colour".into()
     }
 
     fn next_color(&mut self) -> EdgeResult<Option<StampedColor>> {
-        if let Some(left) = self.left.as_mut() {
-            if *left <= 0 {
-                return Ok(None);
-            }
-            *left -= 1;
+        if !take_one(&mut self.left) {
+            return Ok(None);
         }
         let frame = match self.stream.read_frame::<OniRGB888Pixel>() {
             Ok(f) => f,
@@ -170,11 +179,8 @@ impl DepthStream for NiDepth<'_> {
     }
 
     fn next_depth(&mut self) -> EdgeResult<Option<StampedDepth>> {
-        if let Some(left) = self.left.as_mut() {
-            if *left <= 0 {
-                return Ok(None);
-            }
-            *left -= 1;
+        if !take_one(&mut self.left) {
+            return Ok(None);
         }
         let frame = match self.stream.read_frame::<OniDepthPixel>() {
             Ok(f) => f,
