@@ -39,6 +39,7 @@ struct ProducerTotals {
     depth_ms: f64,
     /// Why the source was given up on, if it was.
     failed: Option<String>,
+    source_dropped: u64,
 }
 
 pub async fn stream(
@@ -93,6 +94,7 @@ pub async fn stream(
         frames_duplicate: stats.duplicate.load(Ordering::Relaxed),
         frames_rejected: stats.rejected.load(Ordering::Relaxed),
         frames_dropped: queue.dropped(),
+        frames_dropped_at_source: totals.source_dropped,
         reconnects: stats.reconnects.load(Ordering::Relaxed),
         color_bytes_per_frame: totals.color_bytes as f64 / n,
         depth_bytes_per_frame: totals.depth_bytes as f64 / n,
@@ -153,6 +155,7 @@ fn produce(
         }
     }
     queue.close();
+    t.source_dropped = source.dropped_at_source();
     t
 }
 

@@ -12,6 +12,8 @@ pub struct StreamSummary {
     pub frames_duplicate: u64,
     pub frames_rejected: u64,
     pub frames_dropped: u64,
+    /// Dropped before the queue: device buffer full, colour with no depth.
+    pub frames_dropped_at_source: u64,
     pub reconnects: u32,
     pub color_bytes_per_frame: f64,
     pub depth_bytes_per_frame: f64,
@@ -36,6 +38,10 @@ impl StreamSummary {
             (
                 "frames dropped (queue full)",
                 self.frames_dropped.to_string(),
+            ),
+            (
+                "frames dropped at the source",
+                self.frames_dropped_at_source.to_string(),
             ),
             ("reconnects", self.reconnects.to_string()),
             (

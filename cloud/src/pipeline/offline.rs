@@ -97,15 +97,19 @@ pub fn track_dump(
         let intrinsics = intrinsics.clone();
         std::thread::Builder::new()
             .name("decode".into())
-            .spawn(move || -> CloudResult<usize> {
-                let mut unreadable = 0;
+            .spawn(move || -> CloudResult<Vec<LostFrame>> {
+                let stamps = dump.associated_stamps();
+                let mut unreadable = Vec::new();
                 for i in 0..n {
                     let mut frame = match dump.load(i) {
                         Ok(f) => f,
                         Err(e) => {
                             // A corrupt file is reported and the sequence goes on.
                             tracing::error!(frame = i, error = %e, "unreadable frame");
-                            unreadable += 1;
+                            unreadable.push(LostFrame {
+                                stamp_ns: stamps.get(i).map_or(0, |s| s.0),
+                                why: format!("unreadable image file: {e}"),
+                            });
                             continue;
                         }
                     };
@@ -161,12 +165,8 @@ pub fn track_dump(
     let _ = loc.thread.join();
     let (trajectory, keyframes, mut lost, loops_closed) = finished
         .ok_or_else(|| CloudError::Internal("the localization thread ended early".into()))?;
-    for _ in 0..unreadable {
-        lost.push(LostFrame {
-            stamp_ns: 0,
-            why: "unreadable image file".into(),
-        });
-    }
+    lost.extend(unreadable);
+    lost.sort_by_key(|l| l.stamp_ns);
     write_tum(
         out,
         &trajectory,

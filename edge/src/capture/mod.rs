@@ -54,6 +54,12 @@ pub trait RgbdSource: Send {
     /// A live source cannot wait for a slow link: its frames are dropped instead.
     fn is_live(&self) -> bool;
 
+    /// Frames the source itself let go so far: a device buffer that was full,
+    /// colour with no depth in reach.
+    fn dropped_at_source(&self) -> u64 {
+        0
+    }
+
     /// `Ok(None)` at the end of the source.
     fn next_frame(&mut self) -> EdgeResult<Option<RgbdFrame>>;
 }

@@ -230,11 +230,6 @@ impl OpenNiSource {
             dropped,
         })
     }
-
-    /// Frames the device delivered while the pipeline was still busy.
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
-    }
 }
 
 fn run_rgbd(
@@ -348,6 +343,10 @@ impl RgbdSource for OpenNiSource {
 
     fn is_live(&self) -> bool {
         self.live
+    }
+
+    fn dropped_at_source(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
     }
 
     fn next_frame(&mut self) -> EdgeResult<Option<RgbdFrame>> {

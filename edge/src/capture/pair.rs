@@ -28,6 +28,10 @@ pub struct StampedDepth {
 /// often are not, and a device thread pairs its own streams.
 pub trait ColorStream {
     fn describe(&self) -> String;
+    /// Frames the camera delivered while the consumer was still busy.
+    fn dropped(&self) -> u64 {
+        0
+    }
     fn next_color(&mut self) -> EdgeResult<Option<StampedColor>>;
 }
 
@@ -122,6 +126,10 @@ impl<C: ColorStream + Send, D: DepthStream + Send> RgbdSource for PairedSource<C
 
     fn is_live(&self) -> bool {
         true
+    }
+
+    fn dropped_at_source(&self) -> u64 {
+        self.unpaired + self.color.dropped()
     }
 
     fn next_frame(&mut self) -> EdgeResult<Option<RgbdFrame>> {
@@ -258,6 +266,8 @@ mod tests {
         let b = s.next_frame().expect("ok").expect("frame");
         assert_eq!((b.rgb_stamp_ns, b.depth_stamp_ns), (200 * MS, 199 * MS));
         assert_eq!(s.unpaired(), 1);
+        // The pipeline's summary sees it as a drop at the source.
+        assert_eq!(s.dropped_at_source(), 1);
         assert!(s.next_frame().expect("ok").is_none());
     }
 

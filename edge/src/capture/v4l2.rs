@@ -125,10 +125,6 @@ impl V4l2ColorStream {
             dropped,
         })
     }
-
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
-    }
 }
 
 fn capture(dev: Device, name: &str, tx: SyncSender<EdgeResult<RawBuffer>>, dropped: &AtomicU64) {
@@ -168,6 +164,10 @@ fn capture(dev: Device, name: &str, tx: SyncSender<EdgeResult<RawBuffer>>, dropp
 impl ColorStream for V4l2ColorStream {
     fn describe(&self) -> String {
         self.describe.clone()
+    }
+
+    fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
     }
 
     fn next_color(&mut self) -> EdgeResult<Option<StampedColor>> {

@@ -7,7 +7,7 @@
 
 use nalgebra::{Isometry3, Point3};
 
-use super::loop_closing::similarity;
+use super::relocalize::similarity;
 use super::{pnp_verify, TrackerConfig};
 use crate::localize::camera::Camera;
 use crate::localize::features::{CvResult, Features, Matcher};

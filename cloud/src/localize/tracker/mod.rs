@@ -13,6 +13,7 @@
 //!    verified by PnP + ICP, then pose-graph optimization; frames are stored
 //!    relative to their keyframe, so they move with it.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Point2, Point3};
@@ -22,10 +23,10 @@ use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
 mod loop_closer;
-mod loop_closing;
+mod relocalize;
 
 pub use loop_closer::{LoopCloser, LoopJob, LoopResult};
-use loop_closing::thumbnail;
+use relocalize::thumbnail;
 
 use super::camera::Camera;
 use super::features::{pnp_ransac, CvResult, Features, Matcher, OrbExtractor};
@@ -132,8 +133,8 @@ pub struct Tracker {
     cfg: TrackerConfig,
     orb: OrbExtractor,
     matcher: Matcher,
-    camera: Option<Camera>,
-    grid: Option<UndistortGrid>,
+    /// The stream's camera and its undistortion grid, from the first frame.
+    camera: Option<(Camera, Arc<UndistortGrid>)>,
     keyframes: Vec<Keyframe>,
     /// Keyframes for the loop-closing thread, taken by [`Tracker::take_loop_jobs`].
     loop_jobs: Vec<LoopJob>,
@@ -165,7 +166,6 @@ impl Tracker {
             matcher: Matcher::new()?,
             cfg,
             camera: None,
-            grid: None,
             keyframes: Vec::new(),
             loop_jobs: Vec::new(),
             reference: 0,
@@ -234,12 +234,12 @@ impl Tracker {
         if frame.depth.dimensions() != frame.rgb.dimensions() {
             return self.lose(stamp, "colour and depth sizes differ".into(), started);
         }
-        let camera = self.camera_for(intrinsics, frame);
+        let (camera, grid) = self.camera_for(intrinsics, frame);
         let valid = frame.depth.as_raw().iter().filter(|&&d| d != 0).count();
         if valid * 20 < frame.depth.as_raw().len() {
             return self.lose(stamp, format!("no depth ({valid} valid pixels)"), started);
         }
-        let data = match self.frame_data(&camera, frame) {
+        let data = match self.frame_data(&camera, &grid, frame) {
             Ok(d) => d,
             Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
         };
@@ -251,14 +251,17 @@ impl Tracker {
     }
 
     /// The camera of the first frame (a stream keeps its intrinsics).
-    fn camera_for(&mut self, intrinsics: &Intrinsics, frame: &RgbdFrame) -> Camera {
-        if let Some(c) = &self.camera {
-            return c.clone();
-        }
-        let c = Camera::new(intrinsics, frame.width(), frame.height());
-        self.grid = Some(UndistortGrid::new(&c));
-        self.camera = Some(c.clone());
-        c
+    fn camera_for(
+        &mut self,
+        intrinsics: &Intrinsics,
+        frame: &RgbdFrame,
+    ) -> (Camera, Arc<UndistortGrid>) {
+        let (camera, grid) = self.camera.get_or_insert_with(|| {
+            let c = Camera::new(intrinsics, frame.width(), frame.height());
+            let grid = Arc::new(UndistortGrid::new(&c));
+            (c, grid)
+        });
+        (camera.clone(), Arc::clone(grid))
     }
 
     /// The first frame with enough texture becomes keyframe 0 and the world frame.
@@ -387,7 +390,12 @@ impl Tracker {
         id
     }
 
-    fn frame_data(&mut self, camera: &Camera, frame: &RgbdFrame) -> CvResult<FrameData> {
+    fn frame_data(
+        &mut self,
+        camera: &Camera,
+        grid: &UndistortGrid,
+        frame: &RgbdFrame,
+    ) -> CvResult<FrameData> {
         let gray = image::imageops::grayscale(&frame.rgb);
         let features = self.orb.extract(&gray)?;
         let points = features
@@ -406,15 +414,7 @@ impl Tracker {
         Ok(FrameData {
             features,
             points,
-            surface: match &self.grid {
-                Some(grid) => Surface::from_depth(camera, grid, &frame.depth, self.cfg.max_depth_m),
-                None => Surface::from_depth(
-                    camera,
-                    &UndistortGrid::new(camera),
-                    &frame.depth,
-                    self.cfg.max_depth_m,
-                ),
-            },
+            surface: Surface::from_depth(camera, grid, &frame.depth, self.cfg.max_depth_m),
             thumbnail: thumbnail(&gray),
         })
     }
@@ -428,7 +428,7 @@ impl Tracker {
     ) -> usize {
         let id = self.keyframes.len();
         if self.cfg.loop_closure {
-            if let (Some(camera), Ok(descriptors)) =
+            if let (Some((camera, _)), Ok(descriptors)) =
                 (&self.camera, data.features.descriptors.try_clone())
             {
                 self.loop_jobs.push(LoopJob {
