@@ -14,6 +14,8 @@ pub enum CloudError {
     Rgbd(#[from] semlink_rgbd::RgbdError),
     #[error(transparent)]
     Proto(#[from] semlink_proto::ProtoError),
+    #[error(transparent)]
+    Nn(#[from] semlink_nn::NnError),
     #[error("{0}")]
     Internal(String),
 }
@@ -30,7 +32,7 @@ impl From<CloudError> for Status {
             }
             CloudError::Unsupported(_) => Status::failed_precondition(msg),
             CloudError::Rgbd(_) => Status::invalid_argument(msg),
-            CloudError::Internal(_) => Status::internal(msg),
+            CloudError::Internal(_) | CloudError::Nn(_) => Status::internal(msg),
         }
     }
 }

@@ -5,18 +5,23 @@
 //! colour with depth by timestamp) → [`record`] (write a TUM-layout dump).
 //! [`pipeline`] runs one worker thread per robot; [`api`] serves `/healthz`,
 //! `/metrics` and `/sessions` over HTTP on the same port; [`server`] binds it all.
+//! Mapping, beside [`localize`]: [`segment`] (which segmentation model, its training) →
+//! [`fuse`] (labelled scans into the [`map`], the semantic octree).
 
 pub mod align;
 pub mod api;
 pub mod auth;
 pub mod decode;
 pub mod error;
+pub mod fuse;
 pub mod ingest;
 pub mod localize;
+pub mod map;
 pub mod metrics;
 pub mod models;
 pub mod pipeline;
 pub mod record;
+pub mod segment;
 pub mod server;
 pub mod session;
 

@@ -66,6 +66,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Map a recorded dump: localization, segmentation and mapping threads; writes
+    /// map.ot (OctoMap ColorOcTree), map.ply, map.png, map.semlink and trajectory.txt.
+    Map(semlink_cloud::pipeline::offline_map::MapArgs),
+    /// Train the segmentation net on labelled dumps (semlink-sim) into a model directory.
+    TrainSeg(semlink_cloud::segment::train_cmd::TrainSegArgs),
+    /// Per-class IoU and mIoU of a segmentation model on labelled dumps.
+    EvalSeg(semlink_cloud::segment::eval_cmd::EvalSegArgs),
+    /// Time the octree map's scan insertion against liboctomap on the same clouds.
+    BenchOctree(semlink_cloud::map::bench::BenchOctreeArgs),
     /// ATE and RPE of a trajectory against ground truth (TUM files).
     EvalTrajectory {
         #[arg(long)]
@@ -90,6 +99,48 @@ fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
+        Command::Map(args) => {
+            let report = semlink_cloud::pipeline::offline_map::map_dump(&args, !args.json)
+                .with_context(|| format!("mapping {}", args.dump.display()))?;
+            print_report(args.json, &report, |r| r.table())
+        }
+        Command::TrainSeg(args) => {
+            let report =
+                semlink_cloud::segment::train_cmd::train_seg(&args, !args.json).context("train-seg")?;
+            print_report(args.json, &report, |r| {
+                format!(
+                    "{}: {} training frames, {} iterations in {:.0} s, final loss {:.3}\n{}model written to {}\n",
+                    r.model_id,
+                    r.train_frames,
+                    r.iterations,
+                    r.seconds,
+                    r.final_loss,
+                    r.evaluation.table(),
+                    r.model_dir
+                )
+            })
+        }
+        Command::EvalSeg(args) => {
+            let report =
+                semlink_cloud::segment::eval_cmd::eval_seg(&args, !args.json).context("eval-seg")?;
+            print_report(args.json, &report, |r| {
+                format!(
+                    "{} frames, segmentation median {:.1} ms\n{}",
+                    r.frames,
+                    r.segment_ms_median,
+                    r.report.table()
+                )
+            })
+        }
+        Command::BenchOctree(args) => {
+            let report = semlink_cloud::map::bench::run(&args).context("bench-octree")?;
+            if args.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            Ok(())
+        }
         Command::Track {
             dump,
             codec,
@@ -192,4 +243,14 @@ fn main() -> Result<()> {
             })
         }
     }
+}
+
+/// One JSON object with `--json`, the table otherwise.
+fn print_report<T: serde::Serialize>(json: bool, report: &T, table: impl Fn(&T) -> String) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+    } else {
+        print!("{}", table(report));
+    }
+    Ok(())
 }

@@ -30,6 +30,16 @@ impl UndistortGrid {
             .collect();
         Self { cols, rows, rays }
     }
+
+    /// Grid columns and rows (pixels `c * STEP`, `r * STEP`).
+    pub fn size(&self) -> (u32, u32) {
+        (self.cols, self.rows)
+    }
+
+    /// Undistorted normalized coordinates of grid cell (c, r).
+    pub fn ray(&self, c: u32, r: u32) -> (f64, f64) {
+        self.rays[(r * self.cols + c) as usize]
+    }
 }
 
 /// An organised vertex + normal map of one depth image, on the STEP grid.

@@ -8,7 +8,11 @@
 //! flushing the aligner.
 
 pub mod localize;
+pub mod map_eval;
+pub mod mapping;
 pub mod offline;
+pub mod offline_map;
+pub mod replay;
 pub mod trajectory_writer;
 
 use std::collections::HashMap;

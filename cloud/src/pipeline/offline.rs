@@ -5,25 +5,15 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use semlink_rgbd::color::{ColorCodec, JpegCodec};
 use semlink_rgbd::tum::TumDump;
 
 use super::localize::{spawn, LocalizerEvent, LocalizerInput};
+pub use super::replay::TrackCodec;
+use super::replay::{frame_bar, percentile, spawn_decoder, ColourPath};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::tracker::{LostFrame, TrackState, TrackerConfig};
 use crate::localize::trajectory::{write_tum, StampedPose};
 use crate::{CloudError, CloudResult};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TrackCodec {
-    /// The frames as recorded.
-    Raw,
-    /// JPEG-encoded and decoded, as a JPEG edge sends them.
-    Jpeg,
-    /// The learned semantic codec.
-    Learned,
-}
 
 #[derive(Debug, Serialize)]
 pub struct TrackReport {
@@ -45,13 +35,6 @@ pub struct TrackReport {
     pub trajectory: Vec<StampedPose>,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
 pub fn track_dump(
     dir: &Path,
     codec: TrackCodec,
@@ -65,75 +48,25 @@ pub fn track_dump(
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
         CloudError::Internal(format!("{}: no camera.txt / intrinsics", dir.display()))
     })?;
-    let mut jpeg = match codec {
-        TrackCodec::Raw => None,
-        TrackCodec::Jpeg => {
-            Some(JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?)
-        }
-        TrackCodec::Learned => {
-            return Err(CloudError::Unsupported(
-                "the learned codec has not landed yet: use --codec raw or jpeg".into(),
-            ))
-        }
-    };
+    let colour = ColourPath::new(codec, jpeg_quality)?;
     let n = limit.unwrap_or(dump.len()).min(dump.len());
     let groundtruth: Option<Vec<StampedPose>> = dump
         .groundtruth()
         .map(|gt| gt.iter().map(StampedPose::from).collect());
     let loc = spawn(cfg, 4).map_err(|e| CloudError::Internal(e.to_string()))?;
-    let bar = progress.then(|| {
-        let b = indicatif::ProgressBar::new(n as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} frames tracked, {per_sec}, eta {eta}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b
-    });
-    // Decode on this side while the tracker works on the previous frame.
+    let bar = frame_bar(progress, n, "tracked");
+    // Decode on that thread while the tracker works on the previous frame.
     let feeder = {
         let input = loc.input;
         let intrinsics = intrinsics.clone();
-        std::thread::Builder::new()
-            .name("decode".into())
-            .spawn(move || -> CloudResult<Vec<LostFrame>> {
-                let stamps = dump.associated_stamps();
-                let mut unreadable = Vec::new();
-                for i in 0..n {
-                    let mut frame = match dump.load(i) {
-                        Ok(f) => f,
-                        Err(e) => {
-                            // A corrupt file is reported and the sequence goes on.
-                            tracing::error!(frame = i, error = %e, "unreadable frame");
-                            unreadable.push(LostFrame {
-                                stamp_ns: stamps.get(i).map_or(0, |s| s.0),
-                                why: format!("unreadable image file: {e}"),
-                            });
-                            continue;
-                        }
-                    };
-                    if let Some(codec) = jpeg.as_mut() {
-                        let payload = codec
-                            .encode(&frame.rgb)
-                            .map_err(|e| CloudError::Internal(e.to_string()))?;
-                        frame.rgb = codec
-                            .decode(&payload)
-                            .map_err(|e| CloudError::Internal(e.to_string()))?;
-                    }
-                    if input
-                        .send(LocalizerInput {
-                            frame,
-                            intrinsics: intrinsics.clone(),
-                        })
-                        .is_err()
-                    {
-                        break;
-                    }
-                }
-                Ok(unreadable)
-            })
-            .map_err(|e| CloudError::Internal(e.to_string()))?
+        spawn_decoder(dump, colour, n, move |frame| {
+            input
+                .send(LocalizerInput {
+                    frame,
+                    intrinsics: intrinsics.clone(),
+                })
+                .is_ok()
+        })?
     };
     let mut times = Vec::new();
     let mut states = Vec::new();

@@ -100,6 +100,10 @@ pub struct TrackOutput {
     pub why: Option<String>,
     pub inliers: usize,
     pub keyframe: Option<usize>,
+    /// The keyframe the pose hangs from and `keyframe_from_camera`: the frame moves with
+    /// that keyframe when loop closure corrects it.
+    #[serde(skip)]
+    pub anchor: Option<(usize, Isometry3<f64>)>,
     /// Keyframe poses moved (a loop closed) just before this frame.
     pub loop_closed: bool,
     pub ms: f64,
@@ -222,6 +226,7 @@ impl Tracker {
             why: Some(why),
             inliers: 0,
             keyframe: None,
+            anchor: None,
             loop_closed: false,
             ms: started.elapsed().as_secs_f64() * 1e3,
         }
@@ -283,6 +288,7 @@ impl Tracker {
             why: None,
             inliers: 0,
             keyframe: Some(0),
+            anchor: Some((0, Isometry3::identity())),
             loop_closed: false,
             ms: started.elapsed().as_secs_f64() * 1e3,
         }
@@ -353,6 +359,7 @@ impl Tracker {
             why: None,
             inliers,
             keyframe,
+            anchor: Some((record_kf, record_rel)),
             loop_closed,
             ms: started.elapsed().as_secs_f64() * 1e3,
         }

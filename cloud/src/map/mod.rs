@@ -1,0 +1,41 @@
+//! The semantic octree map (the cloud's `fuse` stage): OctoMap's structure
+//! and scan insertion (keys, ray casting, log-odds occupancy, pruning) with a
+//! class distribution per occupied leaf, fused by Bayes' rule.
+//!
+//! - [`key`]: `VoxelKey`, coordinates ↔ keys; [`ray`]: `computeRayKeys`.
+//! - [`octree`]: `Octree<P: Payload>`, an arena octree; [`occupancy`]: log-odds.
+//! - [`update`] + [`keyset`]: phase one of insertion (which cells a scan
+//!   updates); [`insert`]: `OccupancyOctree::insert_point_cloud`.
+//! - [`semantic`]: class distributions and their fusion; [`semantic_map`]:
+//!   `SemanticOctree::insert_scan`; [`palette`]: class colours.
+//! - Output: [`io_ot`] (OctoMap `.ot`), [`io_ply`], [`render`] (top-down PNG),
+//!   [`persist`] (save / load).
+//! - [`bench`]: `semlink-cloud bench-octree`, against liboctomap.
+
+pub mod bench;
+pub mod insert;
+pub mod io_ot;
+pub mod io_ply;
+pub mod key;
+pub mod keyset;
+pub mod occupancy;
+pub mod octree;
+pub mod palette;
+pub mod persist;
+pub mod ray;
+pub mod raycast;
+pub mod render;
+pub mod scan;
+pub mod semantic;
+pub mod semantic_map;
+pub mod update;
+
+pub use insert::OccupancyOctree;
+pub use key::{KeyCoder, VoxelKey};
+pub use occupancy::{Occupancy, OccupancyModel, OccupancyParams};
+pub use octree::{Leaf, NodeId, Octree, Payload};
+pub use palette::Palette;
+pub use render::{RenderConfig, UpAxis};
+pub use scan::{InsertConfig, InsertStats, LabelledScan};
+pub use semantic::{FusionConfig, SemanticCell};
+pub use semantic_map::{SemanticMapConfig, SemanticOctree, VoxelInfo};

@@ -1,0 +1,476 @@
+//! Many rays from one origin into a key set: [`super::ray::for_each_ray_key`]
+//! (OctoMap's `computeRayKeys`) with the same arithmetic, restructured for
+//! throughput. A DDA step is a short chain of dependent operations (pick the
+//! smallest crossing, advance it, compare); one ray at a time leaves the CPU
+//! waiting on that chain and on mispredicted branches, so [`LANES`] rays are
+//! walked in lock step, each step branch-free (the compiler turns it into
+//! packed SSE2): the axis is chosen by masks, and the "reached the end cell"
+//! test becomes a step count (a ray can only be in its end cell after
+//! exactly `Σ|Δkey|` steps, each step moving one axis towards it). Each lane
+//! also carries its cell's index in the key set's bitset, advanced by a
+//! per-axis stride, so a visited cell goes straight to its bit. `tests::walker_matches_compute_ray_keys` checks the cells against the
+//! one-ray reference.
+
+use super::key::{KeyCoder, VoxelKey};
+use super::keyset::{Grid, KeyBits};
+use super::ray::{for_each_ray_key, norm_f32, sub_f32};
+
+/// Rays walked together (4 measured fastest here; 8 spills registers).
+const LANES: usize = 4;
+
+/// A ray's end point and its cell (the caller computed it already).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayEnd {
+    pub end: [f32; 3],
+    pub key: VoxelKey,
+}
+
+/// One ray's DDA state; keys relative to the grid's `min`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Lane {
+    t: [f64; 3],
+    dt: [f64; 3],
+    step: [i32; 3],
+    /// `step · stride`: the cell index change of a step along each axis.
+    didx: [i32; 3],
+    key: [i32; 3],
+    idx: i32,
+    end_idx: i32,
+    /// Steps until the end cell can be reached; negative once past it.
+    remaining: i32,
+    length: f64,
+}
+
+/// The origin's part of every ray's set-up.
+struct Origin {
+    o: [f32; 3],
+    key: VoxelKey,
+    grid: Grid,
+    /// The origin's key relative to the grid, and its cell index.
+    rel: [i32; 3],
+    idx: i32,
+    resolution: f64,
+    /// Voxel border ahead of the origin per axis, for a positive and a
+    /// negative step: `keyToCoord(key) + (float)(±res/2)`.
+    border: [[f64; 2]; 3],
+}
+
+impl Origin {
+    fn new(coder: &KeyCoder, o: [f32; 3], grid: Grid) -> Option<Self> {
+        let key = coder.key_from_f32(o)?;
+        let res = coder.resolution_m();
+        let border = [0, 1, 2].map(|i| {
+            let c = coder.coord_from_key(key.0[i]);
+            [
+                c + f64::from((res * 0.5) as f32),
+                c + f64::from((-1.0 * res * 0.5) as f32),
+            ]
+        });
+        let rel = [0, 1, 2].map(|i| i32::from(key.0[i]) - grid.min[i]);
+        let idx = grid.index(rel)? as i32;
+        Some(Self {
+            o,
+            key,
+            grid,
+            rel,
+            idx,
+            resolution: res,
+            border,
+        })
+    }
+
+    /// `computeRayKeys`' initialisation; `None` when the ray has no cells
+    /// after the origin's (its end is in the origin's cell), or its end is
+    /// outside the grid (the caller's box holds every end).
+    #[inline(always)]
+    fn lane(&self, ray: &RayEnd) -> Option<Lane> {
+        if ray.key == self.key {
+            return None;
+        }
+        let end_rel = [0, 1, 2].map(|i| i32::from(ray.key.0[i]) - self.grid.min[i]);
+        let end_idx = self.grid.index(end_rel)? as i32;
+        let mut direction = sub_f32(ray.end, self.o);
+        let length = norm_f32(direction) as f32;
+        for d in &mut direction {
+            *d /= length;
+        }
+        let mut lane = Lane {
+            length: f64::from(length),
+            key: self.rel,
+            idx: self.idx,
+            end_idx,
+            ..Lane::default()
+        };
+        for i in 0..3 {
+            lane.remaining += (end_rel[i] - self.rel[i]).abs();
+            let d = direction[i];
+            if d != 0.0 {
+                let positive = d > 0.0;
+                lane.step[i] = if positive { 1 } else { -1 };
+                lane.didx[i] = lane.step[i] * self.grid.stride[i] as i32;
+                let border = self.border[i][usize::from(!positive)];
+                lane.t[i] = (border - f64::from(self.o[i])) / f64::from(d);
+                lane.dt[i] = self.resolution / f64::from(d.abs());
+            } else {
+                lane.t[i] = f64::MAX;
+                lane.dt[i] = f64::MAX;
+            }
+        }
+        Some(lane)
+    }
+}
+
+/// Struct-of-arrays state of [`LANES`] rays.
+#[derive(Debug, Clone, Copy, Default)]
+struct Lanes {
+    t: [[f64; LANES]; 3],
+    dt: [[f64; LANES]; 3],
+    step: [[i32; LANES]; 3],
+    didx: [[i32; LANES]; 3],
+    key: [[i32; LANES]; 3],
+    idx: [i32; LANES],
+    end_idx: [i32; LANES],
+    remaining: [i32; LANES],
+    length: [f64; LANES],
+}
+
+impl Lanes {
+    #[inline(always)]
+    fn set(&mut self, l: usize, lane: &Lane) {
+        for i in 0..3 {
+            self.t[i][l] = lane.t[i];
+            self.dt[i][l] = lane.dt[i];
+            self.step[i][l] = lane.step[i];
+            self.didx[i][l] = lane.didx[i];
+            self.key[i][l] = lane.key[i];
+        }
+        self.idx[l] = lane.idx;
+        self.end_idx[l] = lane.end_idx;
+        self.remaining[l] = lane.remaining;
+        self.length[l] = lane.length;
+    }
+
+    fn get(&self, l: usize) -> Lane {
+        Lane {
+            t: [0, 1, 2].map(|i| self.t[i][l]),
+            dt: [0, 1, 2].map(|i| self.dt[i][l]),
+            step: [0, 1, 2].map(|i| self.step[i][l]),
+            didx: [0, 1, 2].map(|i| self.didx[i][l]),
+            key: [0, 1, 2].map(|i| self.key[i][l]),
+            idx: self.idx[l],
+            end_idx: self.end_idx[l],
+            remaining: self.remaining[l],
+            length: self.length[l],
+        }
+    }
+
+    /// One DDA step of every lane; bit `l` of the result set when lane `l` is done.
+    #[inline(always)]
+    fn step(&mut self) -> u32 {
+        let mut sel = [[false; LANES]; 3];
+        for l in 0..LANES {
+            let (t0, t1, t2) = (self.t[0][l], self.t[1][l], self.t[2][l]);
+            // OctoMap's choice: t0 < t1 ? (t0 < t2 ? 0 : 2) : (t1 < t2 ? 1 : 2).
+            let c01 = t0 < t1;
+            let s0 = c01 & (t0 < t2);
+            let s1 = !c01 & (t1 < t2);
+            sel[0][l] = s0;
+            sel[1][l] = s1;
+            sel[2][l] = !(s0 | s1);
+        }
+        for i in 0..3 {
+            for l in 0..LANES {
+                // Adding 0 leaves the other axes as they were (t >= 0, never NaN).
+                self.t[i][l] += if sel[i][l] { self.dt[i][l] } else { 0.0 };
+                self.key[i][l] += if sel[i][l] { self.step[i][l] } else { 0 };
+                self.idx[l] += if sel[i][l] { self.didx[i][l] } else { 0 };
+            }
+        }
+        let mut finished = [false; LANES];
+        for l in 0..LANES {
+            self.remaining[l] -= 1;
+            let at_end = (self.remaining[l] == 0) & (self.idx[l] == self.end_idx[l]);
+            let (t0, t1, t2) = (self.t[0][l], self.t[1][l], self.t[2][l]);
+            // std::min(std::min(t0, t1), t2), as OctoMap takes it.
+            let m = if t1 < t0 { t1 } else { t0 };
+            let m = if t2 < m { t2 } else { m };
+            finished[l] = at_end | (m > self.length[l]);
+        }
+        let mut done = 0u32;
+        for (l, f) in finished.iter().enumerate() {
+            done |= u32::from(*f) << l;
+        }
+        done
+    }
+}
+
+/// One DDA step of one ray; `true` with `lane.key` a free cell, `false` when done.
+#[inline(always)]
+fn step_one(lane: &mut Lane) -> bool {
+    let [t0, t1, t2] = lane.t;
+    let c01 = t0 < t1;
+    let s0 = c01 & (t0 < t2);
+    let s1 = !c01 & (t1 < t2);
+    let sel = [s0, s1, !(s0 | s1)];
+    for i in 0..3 {
+        lane.t[i] += if sel[i] { lane.dt[i] } else { 0.0 };
+        lane.key[i] += if sel[i] { lane.step[i] } else { 0 };
+        lane.idx += if sel[i] { lane.didx[i] } else { 0 };
+    }
+    lane.remaining -= 1;
+    if lane.remaining == 0 && lane.idx == lane.end_idx {
+        return false;
+    }
+    let [t0, t1, t2] = lane.t;
+    let m = if t1 < t0 { t1 } else { t0 };
+    let m = if t2 < m { t2 } else { m };
+    m <= lane.length
+}
+
+/// The bitset being filled and the list of new cells.
+struct Sink<'a> {
+    min: [i32; 3],
+    words: &'a mut [u64],
+    out: &'a mut Vec<VoxelKey>,
+}
+
+impl Sink<'_> {
+    /// Marks a cell; lists it when new. A ray's cells stay within one cell
+    /// of its end and origin cells on every axis (a step past that would
+    /// start beyond the segment's end, by at least a cell's width), so they
+    /// are inside the box, which holds every end cell with a one-cell margin.
+    #[inline(always)]
+    fn visit(&mut self, idx: i32, rel: [i32; 3]) {
+        let bit = 1u64 << (idx & 63);
+        if let Some(word) = self.words.get_mut((idx >> 6) as usize) {
+            if *word & bit == 0 {
+                *word |= bit;
+                self.out.push(VoxelKey([0, 1, 2].map(|i| (rel[i] + self.min[i]) as u16)));
+            }
+        }
+    }
+
+    fn finish(&mut self, mut lane: Lane) {
+        while step_one(&mut lane) {
+            self.visit(lane.idx, lane.key);
+        }
+    }
+}
+
+/// Casts a ray from `origin` to each of `rays` and inserts the cells OctoMap
+/// would return for them into `seen`; cells new to `seen` are pushed to `out`.
+/// Pre-seed `seen` with cells that must not be listed (the occupied ones).
+/// Every ray end must lie in `seen`'s box (grown by one cell, see [`Sink::visit`]).
+pub fn cast_rays(
+    coder: &KeyCoder,
+    origin: [f32; 3],
+    rays: &[RayEnd],
+    seen: &mut KeyBits,
+    out: &mut Vec<VoxelKey>,
+) {
+    if !seen.is_dense() {
+        // A box too large for a bitset: one ray at a time into the hash set.
+        for r in rays {
+            for_each_ray_key(coder, origin, r.end, |k| {
+                if seen.insert(k) {
+                    out.push(k);
+                }
+            });
+        }
+        return;
+    }
+    // Compiled again for the widest vector unit found at run time (pulp
+    // inlines the closure into functions built with those target features).
+    if std::env::var_os("SL_PULP").is_some() {
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || cast_rays_dense(coder, origin, rays, seen, out),
+        );
+    } else {
+        cast_rays_dense(coder, origin, rays, seen, out);
+    }
+}
+
+#[inline(always)]
+fn cast_rays_dense(
+    coder: &KeyCoder,
+    origin: [f32; 3],
+    rays: &[RayEnd],
+    seen: &mut KeyBits,
+    out: &mut Vec<VoxelKey>,
+) {
+    let (grid, words, _) = seen.parts();
+    let Some(origin) = Origin::new(coder, origin, grid) else {
+        return; // every ray fails
+    };
+    let mut sink = Sink {
+        min: grid.min,
+        words,
+        out,
+    };
+    let mut pending = rays.iter().filter_map(|r| origin.lane(r));
+    let mut lanes = Lanes::default();
+    let mut filled = 0;
+    while filled < LANES {
+        match pending.next() {
+            Some(lane) => {
+                lanes.set(filled, &lane);
+                filled += 1;
+            }
+            None => break,
+        }
+    }
+    if filled > 0 {
+        // Every ray with cells starts with the origin's.
+        sink.visit(origin.idx, origin.rel);
+    }
+    if filled < LANES {
+        for l in 0..filled {
+            sink.finish(lanes.get(l));
+        }
+        return;
+    }
+    // All lanes busy while rays remain.
+    loop {
+        let done = lanes.step();
+        for l in 0..LANES {
+            if done & (1 << l) == 0 {
+                let key = [lanes.key[0][l], lanes.key[1][l], lanes.key[2][l]];
+                sink.visit(lanes.idx[l], key);
+            }
+        }
+        if done == 0 {
+            continue;
+        }
+        let mut active = [true; LANES];
+        for (l, a) in active.iter_mut().enumerate() {
+            if done & (1 << l) != 0 {
+                match pending.next() {
+                    Some(lane) => lanes.set(l, &lane),
+                    None => *a = false,
+                }
+            }
+        }
+        if active.contains(&false) {
+            // Out of rays: finish the others one by one.
+            for l in (0..LANES).filter(|&l| active[l]) {
+                sink.finish(lanes.get(l));
+            }
+            return;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::keyset::KeyBox;
+    use super::super::ray::KeyRay;
+    use super::*;
+
+    pub(super) fn ray_ends(coder: &KeyCoder, ends: &[[f32; 3]]) -> Vec<RayEnd> {
+        ends.iter()
+            .filter_map(|&end| coder.key_from_f32(end).map(|key| RayEnd { end, key }))
+            .collect()
+    }
+
+    #[test]
+    fn walker_matches_compute_ray_keys() {
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rand = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for res in [0.05, 0.02, 0.1] {
+            let coder = KeyCoder::new(res);
+            let o = [0.3f32, -0.2, 1.1];
+            let mut ends: Vec<[f32; 3]> = (0..3000)
+                .map(|_| [0, 1, 2].map(|_| (rand() * 6.0 - 3.0) as f32))
+                .collect();
+            // Axis-aligned, diagonal and degenerate rays too.
+            ends.extend([[0.3, -0.2, 2.5], [0.3, 1.0, 1.1], [1.3, 0.8, 2.1], o, [0.31, -0.2, 1.1]]);
+            let mut expected = Vec::new();
+            let mut ray = KeyRay::new();
+            let mut set = std::collections::HashSet::new();
+            for e in &ends {
+                ray.compute(&coder, o, *e);
+                for k in ray.keys() {
+                    if set.insert(*k) {
+                        expected.push(*k);
+                    }
+                }
+            }
+            let mut bbox = KeyBox::around(coder.key_from_f32(o).expect("in tree"));
+            for e in &ends {
+                bbox.include(coder.key_from_f32(*e).expect("in tree"));
+            }
+            let mut seen = KeyBits::default();
+            seen.reset(bbox.grown(1));
+            let mut got = Vec::new();
+            cast_rays(&coder, o, &ray_ends(&coder, &ends), &mut seen, &mut got);
+            let got_set: std::collections::HashSet<VoxelKey> = got.iter().copied().collect();
+            assert_eq!(got.len(), got_set.len(), "a cell listed twice");
+            assert_eq!(got_set, set, "at {res} m");
+            seen.clear(&got);
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::super::keyset::KeyBox;
+    use super::super::ray::for_each_ray_key;
+    use super::*;
+    use super::tests;
+
+    /// `cargo test --release -p semlink-cloud raycast::timing -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn steps_per_second() {
+        let coder = KeyCoder::new(0.02);
+        let o = [0.1f32, 0.2, 0.3];
+        let ends: Vec<[f32; 3]> = (0..240)
+            .flat_map(|v| {
+                (0..320).map(move |u| {
+                    let z = 1.5 + 0.5 * ((u as f32) * 0.05).sin();
+                    [
+                        o[0] + (u as f32 - 160.0) / 260.0 * z,
+                        o[1] + (v as f32 - 120.0) / 260.0 * z,
+                        o[2] + z,
+                    ]
+                })
+            })
+            .collect();
+        let mut bbox = KeyBox::around(coder.key_from_f32(o).expect("in"));
+        for e in &ends {
+            bbox.include(coder.key_from_f32(*e).expect("in"));
+        }
+        let mut steps = 0u64;
+        for e in &ends {
+            for_each_ray_key(&coder, o, *e, |_| steps += 1);
+        }
+        let (mut best_dda, mut best_cast, mut cells, mut n) = (f64::MAX, f64::MAX, 0, 0u64);
+        for _ in 0..15 {
+            let t = std::time::Instant::now();
+            for e in &ends {
+                for_each_ray_key(&coder, o, *e, |k| n += u64::from(k.0[0]));
+            }
+            best_dda = best_dda.min(t.elapsed().as_secs_f64());
+            let mut seen = KeyBits::default();
+            seen.reset(bbox.grown(1));
+            let mut out = Vec::new();
+            let rays = tests::ray_ends(&coder, &ends);
+            let t = std::time::Instant::now();
+            cast_rays(&coder, o, &rays, &mut seen, &mut out);
+            best_cast = best_cast.min(t.elapsed().as_secs_f64());
+            cells = out.len();
+            seen.clear(&out);
+        }
+        println!(
+            "{steps} steps ({n}): reference DDA {:.2} ns/step, cast_rays {:.2} ns/step, {cells} cells",
+            best_dda * 1e9 / steps as f64,
+            best_cast * 1e9 / steps as f64,
+        );
+    }
+}

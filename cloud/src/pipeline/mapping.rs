@@ -1,0 +1,264 @@
+//! The segmentation and mapping threads (the paper's Section III-D), beside localization:
+//! decoded frames go to the tracker and to the segmenter at once; the mapper takes each
+//! frame's labelled scan and its pose, both in frame order, and inserts it. Bounded
+//! channels throughout: a slow stage slows its feeder, no frame is skipped unseen.
+
+use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use semlink_nn::segment::Segmenter;
+use semlink_proto::Intrinsics;
+use semlink_rgbd::RgbdFrame;
+
+use super::localize::LocalizerEvent;
+use crate::fuse::{CameraScan, FramePose, MapUpdate, Mapper};
+use crate::localize::camera::Camera;
+use crate::localize::icp::{UndistortGrid, STEP};
+use crate::localize::trajectory::StampedPose;
+use crate::{CloudError, CloudResult};
+
+pub struct SegmentInput {
+    pub frame: Arc<RgbdFrame>,
+    pub intrinsics: Intrinsics,
+    /// When the frame was received (decoded), for the mapping update time.
+    pub received: Instant,
+}
+
+pub struct SegmentedFrame {
+    pub stamp_ns: u64,
+    pub scan: CameraScan,
+    /// Most likely class per grid cell (row-major, grid size), for evaluation.
+    pub labels: Vec<u8>,
+    pub grid: (u32, u32),
+    pub segment_ms: f64,
+    pub received: Instant,
+}
+
+pub struct Segmentation {
+    pub input: SyncSender<SegmentInput>,
+    pub output: Receiver<CloudResult<SegmentedFrame>>,
+    pub thread: JoinHandle<()>,
+}
+
+/// Starts the segmentation thread: one labelled scan (or the error) per input frame, in
+/// order; it ends when `input` is dropped.
+pub fn spawn_segmentation(
+    segmenter: Box<dyn Segmenter>,
+    max_depth_m: f64,
+    voxel_m: f64,
+    capacity: usize,
+) -> std::io::Result<Segmentation> {
+    let (input, rx) = mpsc::sync_channel::<SegmentInput>(capacity);
+    let (tx, output) = mpsc::sync_channel(capacity);
+    let thread = std::thread::Builder::new()
+        .name("segmentation".into())
+        .spawn(move || {
+            let mut camera: Option<(Camera, UndistortGrid, Intrinsics)> = None;
+            for job in rx {
+                let frame = &job.frame;
+                let fresh = camera.as_ref().is_none_or(|(c, _, k)| {
+                    *k != job.intrinsics || c.width != frame.width() || c.height != frame.height()
+                });
+                if fresh {
+                    let c = Camera::new(&job.intrinsics, frame.width(), frame.height());
+                    let g = UndistortGrid::new(&c);
+                    camera = Some((c, g, job.intrinsics.clone()));
+                }
+                let Some((cam, grid, _)) = camera.as_ref() else {
+                    continue;
+                };
+                let started = Instant::now();
+                let (cols, rows) = grid.size();
+                let result = segmenter
+                    .segment(
+                        &frame.rgb,
+                        Some((&frame.depth, cam.depth_scale as f32)),
+                        cols,
+                        rows,
+                    )
+                    .map_err(|e| CloudError::Internal(format!("segmentation: {e}")))
+                    .map(|labels| {
+                        let segment_ms = started.elapsed().as_secs_f64() * 1e3;
+                        let scan = CameraScan::from_frame(
+                            frame.rgb_stamp_ns,
+                            cam,
+                            grid,
+                            &frame.depth,
+                            &labels,
+                            max_depth_m,
+                            voxel_m,
+                        );
+                        SegmentedFrame {
+                            stamp_ns: frame.rgb_stamp_ns,
+                            scan,
+                            labels: labels.labels(),
+                            grid: (cols, rows),
+                            segment_ms,
+                            received: job.received,
+                        }
+                    });
+                if tx.send(result).is_err() {
+                    return;
+                }
+            }
+        })?;
+    Ok(Segmentation {
+        input,
+        output,
+        thread,
+    })
+}
+
+/// Where the mapper's poses come from.
+pub enum PoseSource {
+    /// The localization thread's events (one `Pose` per frame, in order).
+    Localizer(Receiver<LocalizerEvent>),
+    /// Fixed poses by frame stamp (ground truth), e.g. before localization is trusted.
+    Given(Vec<StampedPose>),
+}
+
+/// Per frame, what the mapping thread saw.
+#[derive(Debug, Clone)]
+pub struct MappedFrame {
+    pub stamp_ns: u64,
+    /// Frame received → its points in the map; `None` when it had no pose.
+    pub update_ms: Option<f64>,
+    pub segment_ms: f64,
+    pub update: MapUpdate,
+    pub labels: Vec<u8>,
+    pub grid: (u32, u32),
+    pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
+}
+
+pub struct MappingResult {
+    pub mapper: Mapper,
+    pub frames: Vec<MappedFrame>,
+    /// The localizer's final (optimized) trajectory, when it ran.
+    pub trajectory: Option<Vec<StampedPose>>,
+    pub loops_closed: usize,
+}
+
+/// Starts the mapping thread; it returns the map when the segmentation output ends.
+pub fn spawn_mapping(
+    mut mapper: Mapper,
+    scans: Receiver<CloudResult<SegmentedFrame>>,
+    poses: PoseSource,
+) -> std::io::Result<JoinHandle<CloudResult<MappingResult>>> {
+    std::thread::Builder::new()
+        .name("mapping".into())
+        .spawn(move || {
+            let mut frames = Vec::new();
+            let mut trajectory = None;
+            let mut loops_closed = 0;
+            let given: std::collections::HashMap<u64, StampedPose> = match &poses {
+                PoseSource::Given(v) => v.iter().map(|p| (p.stamp_ns, *p)).collect(),
+                PoseSource::Localizer(_) => Default::default(),
+            };
+            for seg in scans {
+                let seg = seg?;
+                let pose = match &poses {
+                    PoseSource::Given(_) => given.get(&seg.stamp_ns).map(|p| FramePose {
+                        world_from_camera: p.world_from_camera,
+                        anchor: None,
+                    }),
+                    PoseSource::Localizer(events) => {
+                        next_pose(events, seg.stamp_ns, &mut mapper, &mut trajectory, &mut loops_closed)?
+                    }
+                };
+                let (update, update_ms) = match pose {
+                    Some(p) => {
+                        let u = mapper.insert(seg.scan, p)?;
+                        (u, Some(seg.received.elapsed().as_secs_f64() * 1e3))
+                    }
+                    None => (MapUpdate::default(), None),
+                };
+                frames.push(MappedFrame {
+                    stamp_ns: seg.stamp_ns,
+                    update_ms,
+                    segment_ms: seg.segment_ms,
+                    update,
+                    labels: seg.labels,
+                    grid: seg.grid,
+                    world_from_camera: pose.map(|p| p.world_from_camera),
+                });
+            }
+            if let PoseSource::Localizer(events) = &poses {
+                drain(events, &mut mapper, &mut trajectory, &mut loops_closed)?;
+            }
+            Ok(MappingResult {
+                mapper,
+                frames,
+                trajectory,
+                loops_closed,
+            })
+        })
+}
+
+/// Reads localizer events up to this frame's pose, applying keyframe moves on the way.
+fn next_pose(
+    events: &Receiver<LocalizerEvent>,
+    stamp_ns: u64,
+    mapper: &mut Mapper,
+    trajectory: &mut Option<Vec<StampedPose>>,
+    loops_closed: &mut usize,
+) -> CloudResult<Option<FramePose>> {
+    loop {
+        let ev = events
+            .recv()
+            .map_err(|_| CloudError::Internal("the localization thread ended early".into()))?;
+        match ev {
+            LocalizerEvent::Pose(p) if p.stamp_ns == stamp_ns => {
+                return Ok(p.world_from_camera.map(|w| FramePose {
+                    world_from_camera: w,
+                    anchor: p.anchor,
+                }))
+            }
+            // A frame the segmenter never saw (it cannot happen with one feeder; skip it).
+            LocalizerEvent::Pose(_) => {}
+            LocalizerEvent::KeyframesMoved(kf) => {
+                mapper.keyframes_moved(&kf)?;
+            }
+            LocalizerEvent::Finished {
+                trajectory: t,
+                loops_closed: n,
+                ..
+            } => {
+                *trajectory = Some(t);
+                *loops_closed = n;
+                return Ok(None);
+            }
+        }
+    }
+}
+
+fn drain(
+    events: &Receiver<LocalizerEvent>,
+    mapper: &mut Mapper,
+    trajectory: &mut Option<Vec<StampedPose>>,
+    loops_closed: &mut usize,
+) -> CloudResult<()> {
+    for ev in events.iter() {
+        match ev {
+            LocalizerEvent::KeyframesMoved(kf) => {
+                mapper.keyframes_moved(&kf)?;
+            }
+            LocalizerEvent::Finished {
+                trajectory: t,
+                loops_closed: n,
+                ..
+            } => {
+                *trajectory = Some(t);
+                *loops_closed = n;
+            }
+            LocalizerEvent::Pose(_) => {}
+        }
+    }
+    Ok(())
+}
+
+/// The grid the mapper samples (every `STEP`-th pixel).
+pub fn grid_size(width: u32, height: u32) -> (u32, u32) {
+    (width / STEP, height / STEP)
+}

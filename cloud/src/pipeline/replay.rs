@@ -1,0 +1,142 @@
+//! A recorded dump replayed as the cloud would receive it: read, colour through a codec,
+//! handed to the pipeline's stages by a decode thread.
+
+use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::tum::TumDump;
+use semlink_rgbd::RgbdFrame;
+use serde::Serialize;
+
+use crate::localize::tracker::LostFrame;
+use crate::{CloudError, CloudResult};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackCodec {
+    /// The frames as recorded.
+    Raw,
+    /// JPEG-encoded and decoded, as a JPEG edge sends them.
+    Jpeg,
+    /// The learned semantic codec.
+    Learned,
+}
+
+/// The colour round trip of one codec.
+pub struct ColourPath {
+    jpeg: Option<JpegCodec>,
+}
+
+impl ColourPath {
+    pub fn new(codec: TrackCodec, jpeg_quality: u8) -> CloudResult<Self> {
+        let jpeg = match codec {
+            TrackCodec::Raw => None,
+            TrackCodec::Jpeg => {
+                Some(JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?)
+            }
+            TrackCodec::Learned => {
+                return Err(CloudError::Unsupported(
+                    "the learned codec has not landed yet: use --codec raw or jpeg".into(),
+                ))
+            }
+        };
+        Ok(Self { jpeg })
+    }
+
+    pub fn apply(&mut self, frame: &mut RgbdFrame) -> CloudResult<()> {
+        if let Some(codec) = self.jpeg.as_mut() {
+            let payload = codec
+                .encode(&frame.rgb)
+                .map_err(|e| CloudError::Internal(e.to_string()))?;
+            frame.rgb = codec
+                .decode(&payload)
+                .map_err(|e| CloudError::Internal(e.to_string()))?;
+        }
+        Ok(())
+    }
+}
+
+/// How fast a dump is replayed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pace {
+    /// At the recorded frame rate, as a live camera delivers frames.
+    Recorded,
+    /// As fast as the stages take frames.
+    Fast,
+}
+
+/// Starts the decode thread over the first `n` frames; `sink` gets each decoded frame and
+/// returns false to stop. Unreadable frames are reported and skipped.
+pub fn spawn_decoder(
+    dump: TumDump,
+    colour: ColourPath,
+    n: usize,
+    sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
+) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
+    spawn_paced_decoder(dump, colour, n, Pace::Fast, sink)
+}
+
+pub fn spawn_paced_decoder(
+    dump: TumDump,
+    mut colour: ColourPath,
+    n: usize,
+    pace: Pace,
+    mut sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
+) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
+    std::thread::Builder::new()
+        .name("decode".into())
+        .spawn(move || -> CloudResult<Vec<LostFrame>> {
+            let stamps = dump.associated_stamps();
+            let mut unreadable = Vec::new();
+            let started = std::time::Instant::now();
+            let first = stamps.first().map_or(0, |s| s.0);
+            for i in 0..n.min(dump.len()) {
+                if pace == Pace::Recorded {
+                    let due = std::time::Duration::from_nanos(
+                        stamps.get(i).map_or(0, |s| s.0.saturating_sub(first)),
+                    );
+                    if let Some(wait) = due.checked_sub(started.elapsed()) {
+                        std::thread::sleep(wait);
+                    }
+                }
+                let mut frame = match dump.load(i) {
+                    Ok(f) => f,
+                    Err(e) => {
+                        // A corrupt file is reported and the sequence goes on.
+                        tracing::error!(frame = i, error = %e, "unreadable frame");
+                        unreadable.push(LostFrame {
+                            stamp_ns: stamps.get(i).map_or(0, |s| s.0),
+                            why: format!("unreadable image file: {e}"),
+                        });
+                        continue;
+                    }
+                };
+                colour.apply(&mut frame)?;
+                if !sink(frame) {
+                    break;
+                }
+            }
+            Ok(unreadable)
+        })
+        .map_err(|e| CloudError::Internal(e.to_string()))
+}
+
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// A frame counter on a terminal, nothing otherwise.
+pub fn frame_bar(show: bool, n: usize, what: &str) -> Option<indicatif::ProgressBar> {
+    show.then(|| {
+        let b = indicatif::ProgressBar::new(n as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "{{bar:30}} {{pos}}/{{len}} frames {what}, {{per_sec}}, eta {{eta}}"
+            ))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    })
+}
