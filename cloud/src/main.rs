@@ -89,7 +89,27 @@ enum Command {
     },
 }
 
+/// libtorch's OpenMP workers spin on a core after each parallel region unless told not
+/// to, and OpenMP reads that only when it is loaded, before `main`: so the process re-runs
+/// itself once with `OMP_WAIT_POLICY=PASSIVE`, unless the caller chose a policy. Measured
+/// on `map`: the tracker's median time per frame 71 ms with spinning, 40 ms without.
+fn omp_passive() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("OMP_WAIT_POLICY").is_some() {
+        return;
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        let err = std::process::Command::new(exe)
+            .args(std::env::args_os().skip(1))
+            .env("OMP_WAIT_POLICY", "PASSIVE")
+            .exec();
+        // Only returns on failure: go on spinning rather than not at all.
+        eprintln!("warning: could not re-run with OMP_WAIT_POLICY=PASSIVE: {err}");
+    }
+}
+
 fn main() -> Result<()> {
+    omp_passive();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -105,8 +125,8 @@ fn main() -> Result<()> {
             print_report(args.json, &report, |r| r.table())
         }
         Command::TrainSeg(args) => {
-            let report =
-                semlink_cloud::segment::train_cmd::train_seg(&args, !args.json).context("train-seg")?;
+            let report = semlink_cloud::segment::train_cmd::train_seg(&args, !args.json)
+                .context("train-seg")?;
             print_report(args.json, &report, |r| {
                 format!(
                     "{}: {} training frames, {} iterations in {:.0} s, final loss {:.3}\n{}model written to {}\n",
@@ -121,8 +141,8 @@ fn main() -> Result<()> {
             })
         }
         Command::EvalSeg(args) => {
-            let report =
-                semlink_cloud::segment::eval_cmd::eval_seg(&args, !args.json).context("eval-seg")?;
+            let report = semlink_cloud::segment::eval_cmd::eval_seg(&args, !args.json)
+                .context("eval-seg")?;
             print_report(args.json, &report, |r| {
                 format!(
                     "{} frames, segmentation median {:.1} ms\n{}",
@@ -246,7 +266,11 @@ fn main() -> Result<()> {
 }
 
 /// One JSON object with `--json`, the table otherwise.
-fn print_report<T: serde::Serialize>(json: bool, report: &T, table: impl Fn(&T) -> String) -> Result<()> {
+fn print_report<T: serde::Serialize>(
+    json: bool,
+    report: &T,
+    table: impl Fn(&T) -> String,
+) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string(report)?);
     } else {

@@ -99,7 +99,7 @@ fn simulated_sequence_is_segmented_and_mapped_against_ground_truth() {
     assert!(acc > 0.6, "voxel class accuracy {acc}");
     assert!(coverage > 0.5, "coverage {coverage}");
     if let Some(ot) = octomap_reads(&out.join("map.ot")) {
-        assert_eq!(ot["type"], "ColorOcTree");
+        assert_eq!(ot["tree_type"], "ColorOcTree");
         assert!((ot["resolution"].as_f64().unwrap_or(0.0) - 0.05).abs() < 1e-9);
         assert_eq!(ot["occupied_leaves"], r["occupied_leaves"], "occupied leaves as ours");
     }

@@ -83,7 +83,10 @@ impl GroundTruthVoxels {
             compared_voxels: compared,
             voxel_class_accuracy: ratio(correct, compared),
             coverage: ratio(compared, self.votes.len()),
-            accuracy_per_class: per_class.iter().map(|&(n, ok)| (n > 0).then(|| ratio(ok, n))).collect(),
+            accuracy_per_class: per_class
+                .iter()
+                .map(|&(n, ok)| (n > 0).then(|| ratio(ok, n)))
+                .collect(),
         }
     }
 }

@@ -97,7 +97,10 @@ impl Mapper {
                 // A keyframe already seen: place the frame through its current pose, which
                 // the tracker also does.
                 Some(kf) => world_from_camera = kf * keyframe_from_camera,
-                None => self.keyframes[k] = Some(pose.world_from_camera * keyframe_from_camera.inverse()),
+                None => {
+                    self.keyframes[k] =
+                        Some(pose.world_from_camera * keyframe_from_camera.inverse())
+                }
             }
         }
         let world = scan.to_world(&world_from_camera);
@@ -124,7 +127,10 @@ impl Mapper {
                 self.keyframes.resize(i + 1, None);
             }
             if let Some(old) = self.keyframes[i] {
-                let d = (old.inverse() * p.world_from_camera).translation.vector.norm();
+                let d = (old.inverse() * p.world_from_camera)
+                    .translation
+                    .vector
+                    .norm();
                 moved |= d > tol || (old.rotation.angle_to(&p.world_from_camera.rotation) > 1e-3);
             }
             self.keyframes[i] = Some(p.world_from_camera);

@@ -98,7 +98,8 @@ impl CameraScan {
             .points_in_camera
             .iter()
             .map(|p| {
-                let q = world_from_camera * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                let q = world_from_camera
+                    * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
                 Point3::new(q.x as f32, q.y as f32, q.z as f32)
             })
             .collect();

@@ -119,3 +119,96 @@ impl OccupancyOctree {
         self.tree.allocated_bytes() + self.scratch.allocated_bytes() + self.entries.capacity() * 16
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::key::KeySet;
+    use super::super::ray::KeyRay;
+    use super::*;
+
+    /// OctoMap's `insertPointCloud` literally: the key sets, then
+    /// `updateNode` per key, free cells first.
+    fn reference_insert(
+        tree: &mut Octree<Occupancy>,
+        m: &OccupancyModel,
+        o: Point3<f32>,
+        pts: &[Point3<f32>],
+    ) {
+        let (mut free, mut occupied) = (KeySet::default(), KeySet::default());
+        let mut ray = KeyRay::new();
+        for p in pts {
+            if ray.compute(tree.coder(), [o.x, o.y, o.z], [p.x, p.y, p.z]) {
+                free.extend(ray.keys().iter().copied());
+            }
+            if let Some(k) = tree.coder().key_from_f32([p.x, p.y, p.z]) {
+                occupied.insert(k);
+            }
+        }
+        free.retain(|k| !occupied.contains(k));
+        let mut apply = |p: &mut Occupancy, hit: &bool| m.apply(&mut p.log_odds, m.delta(*hit));
+        let noop = |p: &Occupancy, hit: &bool| m.is_noop(p.log_odds, m.delta(*hit));
+        for (set, hit) in [(free, false), (occupied, true)] {
+            for k in set {
+                tree.update(k, hit, &mut apply, &noop).expect("update");
+            }
+        }
+    }
+
+    #[test]
+    fn builds_the_tree_octomap_builds() {
+        let mut ours = OccupancyOctree::new(0.1, OccupancyParams::default()).expect("map");
+        let mut reference = Octree::<Occupancy>::new(0.1).expect("tree");
+        let m = OccupancyModel::default();
+        let cfg = InsertConfig {
+            free_space: true,
+            max_range_m: None,
+            threads: 2,
+        };
+        // A floor and a wall seen from three poses, so that cells saturate,
+        // flip and merge.
+        let mut scene = Vec::new();
+        for i in 0..60 {
+            for j in 0..40 {
+                scene.push(Point3::new(
+                    i as f32 * 0.05 - 1.5,
+                    -1.0,
+                    j as f32 * 0.05 + 0.5,
+                ));
+                scene.push(Point3::new(
+                    i as f32 * 0.05 - 1.5,
+                    j as f32 * 0.05 - 1.0,
+                    2.5,
+                ));
+            }
+        }
+        for o in [
+            Point3::new(0.0f32, 0.0, 0.0),
+            Point3::new(0.3, 0.1, 0.2),
+            Point3::new(-0.2, 0.0, 0.4),
+        ] {
+            for _ in 0..3 {
+                let stats = ours.insert_point_cloud(o, &scene, &cfg).expect("insert");
+                assert_eq!(stats.points, scene.len());
+                assert!(stats.free_cells > 0 && stats.occupied_cells > 0);
+                reference_insert(&mut reference, &m, o, &scene);
+            }
+        }
+        assert!(*ours.tree() == reference);
+        assert!(ours.num_occupied_leaves() > 100);
+        let wall = ours
+            .tree()
+            .key_from_point(&Point3::new(0.0, 0.0, 2.52))
+            .expect("key");
+        assert_eq!(ours.is_occupied(wall), Some(true));
+        let air = ours
+            .tree()
+            .key_from_point(&Point3::new(0.0, 0.0, 1.2))
+            .expect("key");
+        assert_eq!(ours.is_occupied(air), Some(false));
+        let mut a = Vec::new();
+        ours.write_ot_to(&mut a).expect("write");
+        assert!(a.starts_with(b"# Octomap OcTree file\n"));
+        ours.clear();
+        assert!(ours.tree().is_empty());
+    }
+}

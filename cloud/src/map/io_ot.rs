@@ -39,7 +39,12 @@ pub fn format_g6(x: f64) -> String {
     }
 }
 
-fn write_header(w: &mut impl Write, tree_type: &str, nodes: usize, res: f64) -> std::io::Result<()> {
+fn write_header(
+    w: &mut impl Write,
+    tree_type: &str,
+    nodes: usize,
+    res: f64,
+) -> std::io::Result<()> {
     write!(
         w,
         "# Octomap OcTree file\n# (feel free to add / change comments, but leave the first \
@@ -86,7 +91,10 @@ impl SemanticOctree {
     /// `ColorOcTree::updateInnerOccupancy` computes it.
     pub fn write_color_ot(&self, path: &Path) -> CloudResult<()> {
         let mut w = create(path)?;
-        finish(path, self.write_color_ot_to(&mut w).and_then(|()| w.flush()))
+        finish(
+            path,
+            self.write_color_ot_to(&mut w).and_then(|()| w.flush()),
+        )
     }
 
     pub fn write_color_ot_to(&self, w: &mut impl Write) -> std::io::Result<()> {
@@ -165,5 +173,37 @@ mod tests {
         assert_eq!(format_g6(0.123456789), "0.123457");
         assert_eq!(format_g6(0.00001), "1e-05");
         assert_eq!(format_g6(1234567.0), "1.23457e+06");
+    }
+}
+
+#[cfg(test)]
+mod color_tests {
+    use super::super::scan::InsertConfig;
+    use super::super::semantic_map::{test_scan, SemanticMapConfig};
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn color_ot_has_octomaps_layout() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.1, 8)).expect("map");
+        map.insert_scan(&test_scan(8, Point3::origin()), &InsertConfig::default())
+            .expect("insert");
+        let mut bytes = Vec::new();
+        map.write_color_ot_to(&mut bytes).expect("write");
+        let header = format!(
+            "# Octomap OcTree file\n# (feel free to add / change comments, but leave the first \
+             line as it is!)\n#\nid ColorOcTree\nsize {}\nres 0.1\ndata\n",
+            map.tree().num_nodes()
+        );
+        assert!(bytes.starts_with(header.as_bytes()));
+        // Per node: f32 log-odds, r g b, children byte.
+        assert_eq!(bytes.len() - header.len(), map.tree().num_nodes() * 8);
+        let root = &bytes[header.len()..header.len() + 8];
+        let root_value = f32::from_le_bytes([root[0], root[1], root[2], root[3]]);
+        let root_id = map.tree().root().expect("root");
+        assert_eq!(root_value, map.tree().payload(root_id).log_odds);
+        assert_eq!(root[7], map.tree().child_mask(root_id));
+        // The root's colour is an average of the classes' colours: not unset.
+        assert_ne!([root[4], root[5], root[6]], NO_COLOR);
     }
 }

@@ -86,10 +86,67 @@ pub fn read_ply_header(r: &mut impl BufRead) -> CloudResult<PlyHeader> {
                 in_vertex = true;
             }
             ["element", ..] => in_vertex = false,
-            ["property", ty, name] if in_vertex => properties.push((ty.to_string(), name.to_string())),
+            ["property", ty, name] if in_vertex => {
+                properties.push((ty.to_string(), name.to_string()))
+            }
             ["property", ..] => {}
             _ => return Err(bad(&format!("unexpected line {line:?}"))),
         }
     }
     Err(bad("no end_header"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::scan::InsertConfig;
+    use super::super::semantic_map::{test_scan, SemanticMapConfig};
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn writes_a_standard_binary_ply() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.05, 8)).expect("map");
+        map.insert_scan(&test_scan(8, Point3::origin()), &InsertConfig::default())
+            .expect("insert");
+        let mut bytes = Vec::new();
+        let n = map.write_ply_to(&mut bytes).expect("write");
+        assert_eq!(n, map.occupied_leaves().count());
+        let mut r = std::io::Cursor::new(&bytes);
+        let header = read_ply_header(&mut r).expect("header");
+        assert_eq!(header.format, "binary_little_endian");
+        assert_eq!(header.vertices, n);
+        let props: Vec<(&str, &str)> = header
+            .properties
+            .iter()
+            .map(|(t, p)| (t.as_str(), p.as_str()))
+            .collect();
+        assert_eq!(
+            props,
+            [
+                ("float", "x"),
+                ("float", "y"),
+                ("float", "z"),
+                ("uchar", "red"),
+                ("uchar", "green"),
+                ("uchar", "blue"),
+                ("int", "label"),
+                ("float", "confidence")
+            ]
+        );
+        let body = &bytes[r.position() as usize..];
+        assert_eq!(body.len(), n * 23);
+        // The first vertex: a labelled occupied cell of the map.
+        let f = |o: usize| f32::from_le_bytes([body[o], body[o + 1], body[o + 2], body[o + 3]]);
+        let v = map
+            .query(&Point3::new(
+                f64::from(f(0)),
+                f64::from(f(4)),
+                f64::from(f(8)),
+            ))
+            .expect("cell");
+        let label = i32::from_le_bytes([body[15], body[16], body[17], body[18]]);
+        assert_eq!(v.class.map(|c| i32::from(c.0)), Some(label));
+        assert_eq!(v.color, Some([body[12], body[13], body[14]]));
+        assert!(read_ply_header(&mut std::io::Cursor::new(b"plx\n")).is_err());
+    }
 }

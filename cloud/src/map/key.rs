@@ -178,3 +178,90 @@ impl KeyCoder {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Printed by liboctomap 1.9.7 (`OcTree(res).coordToKey(point3d(x, y, z))`,
+    /// so from `f32` coordinates) in a one-off C++ program.
+    const OCTOMAP_KEYS: [(f64, [f32; 3], [u16; 3]); 10] = [
+        (0.05, [0.0, 0.0, 0.0], [32768, 32768, 32768]),
+        (0.05, [0.049, 0.05, -0.001], [32768, 32769, 32767]),
+        (0.05, [-0.05, -0.050_000_1, 1.234], [32766, 32766, 32792]),
+        (0.05, [-3.21, 2.5, -7.77], [32703, 32818, 32612]),
+        (0.05, [100.0, -100.0, 0.025], [34768, 30768, 32768]),
+        (0.02, [0.0, 0.0, 0.0], [32768, 32768, 32768]),
+        (0.02, [0.049, 0.05, -0.001], [32770, 32770, 32767]),
+        (0.02, [-0.05, -0.050_000_1, 1.234], [32765, 32765, 32829]),
+        (0.02, [-3.21, 2.5, -7.77], [32607, 32893, 32379]),
+        (0.02, [100.0, -100.0, 0.025], [37768, 27768, 32769]),
+    ];
+
+    #[test]
+    fn keys_are_octomaps() {
+        for (res, p, want) in OCTOMAP_KEYS {
+            let coder = KeyCoder::new(res);
+            assert_eq!(
+                coder.key_from_f32(p),
+                Some(VoxelKey(want)),
+                "{p:?} at {res}"
+            );
+        }
+    }
+
+    #[test]
+    fn keys_and_coordinates_round_trip_including_negatives() {
+        let coder = KeyCoder::new(0.05);
+        for k in [0u16, 1, 32767, 32768, 32769, 65534, 65535] {
+            let c = coder.coord_from_key(k);
+            assert_eq!(coder.coord_to_key(c), Some(k), "key {k} centre {c}");
+        }
+        // floor, not truncation, for negatives: (-0.01) is in cell -1.
+        assert_eq!(coder.coord_to_key(-0.01), Some(32767));
+        assert_eq!(coder.coord_to_key(-0.05), Some(32767));
+        assert_eq!(coder.coord_to_key(-0.050_001), Some(32766));
+        assert_eq!(coder.coord_to_key(0.0), Some(32768));
+        assert_eq!(coder.coord_to_key(-1e-300), Some(32767));
+        for x in [-7.77f64, -0.26, -0.025, 0.0, 0.024, 3.3, 1000.0] {
+            let k = coder.coord_to_key(x).expect("in range");
+            let c = coder.coord_from_key(k);
+            assert!((c - x).abs() <= 0.025 + 1e-9, "{x} -> {k} -> {c}");
+        }
+        // The tree spans ±32768 cells.
+        assert_eq!(coder.coord_to_key(32768.0 * 0.05), None);
+        assert_eq!(coder.coord_to_key(-32768.0 * 0.05), Some(0));
+        assert_eq!(coder.coord_to_key(-32768.0 * 0.05 - 0.001), None);
+        assert_eq!(coder.coord_to_key(f64::NAN), None);
+        let p = Point3::new(-1.23, 4.56, -0.001);
+        let back = coder.point_from_key(coder.key_from_point(&p).expect("in range"));
+        assert!((back - p).abs().max() <= 0.025);
+    }
+
+    #[test]
+    fn morton_codes_order_children_as_the_tree_does() {
+        let k = VoxelKey([0b1010_1100_0011_0101, 0xffff, 0x1234]);
+        assert_eq!(VoxelKey::from_morton(k.morton()), k);
+        for depth in 0..TREE_DEPTH {
+            let shift = 3 * u32::from(TREE_DEPTH - 1 - depth);
+            assert_eq!(((k.morton() >> shift) & 7) as usize, k.child_index(depth));
+        }
+        assert!(VoxelKey([1, 0, 0]).morton() < VoxelKey([0, 1, 0]).morton());
+        assert!(VoxelKey([1, 1, 0]).morton() < VoxelKey([0, 0, 1]).morton());
+    }
+
+    #[test]
+    fn node_centres_at_depth_are_octomaps() {
+        let coder = KeyCoder::new(0.1);
+        let k = VoxelKey([32768 + 5, 32768 - 3, 32768]);
+        // Depth 15: pairs of cells; (5 >> 1) = 2 → centre (2 + 0.5) · 0.2.
+        let at = k.at_depth(15);
+        assert_eq!(at.0[0], 32768 + 5);
+        assert!((coder.coord_from_key_at_depth(k.0[0], 15) - 0.5).abs() < 1e-12);
+        assert!((coder.coord_from_key_at_depth(k.0[1], 15) + 0.3).abs() < 1e-12);
+        assert!((coder.point_from_key_at_depth(at, 15).x - 0.5).abs() < 1e-12);
+        assert_eq!(coder.coord_from_key_at_depth(k.0[0], 0), 0.0);
+        assert!((coder.node_size(14) - 0.4).abs() < 1e-12);
+        assert_eq!(k.at_depth(16), k);
+    }
+}

@@ -69,6 +69,18 @@ impl Grid {
             None
         }
     }
+
+    /// The key relative to `min` of a cell index.
+    #[inline]
+    pub fn rel_key(&self, idx: i32) -> [i32; 3] {
+        let i = idx as u32;
+        let (nx, ny) = (self.n[0].max(1), self.n[1].max(1));
+        [
+            (i % nx) as i32,
+            ((i / nx) % ny) as i32,
+            (i / (nx * ny)) as i32,
+        ]
+    }
 }
 
 /// A set of keys: a bit per cell of the box, a hash set for keys outside it.

@@ -55,9 +55,15 @@ impl OccupancyModel {
     pub fn new(params: OccupancyParams) -> CloudResult<Self> {
         let p = params;
         let open = |v: f64| v > 0.0 && v < 1.0;
-        if ![p.prob_hit, p.prob_miss, p.clamp_min, p.clamp_max, p.occupancy_threshold]
-            .into_iter()
-            .all(open)
+        if ![
+            p.prob_hit,
+            p.prob_miss,
+            p.clamp_min,
+            p.clamp_max,
+            p.occupancy_threshold,
+        ]
+        .into_iter()
+        .all(open)
             || p.prob_hit <= 0.5
             || p.prob_miss >= 0.5
             || p.clamp_min >= p.clamp_max
@@ -160,7 +166,10 @@ mod tests {
         assert!((m.min + 2.000_028).abs() < 1e-6);
         assert!((m.max - 3.511_031).abs() < 1e-6);
         assert_eq!(m.threshold, 0.0);
-        assert_eq!(OccupancyModel::new(OccupancyParams::default()).ok(), Some(m));
+        assert_eq!(
+            OccupancyModel::new(OccupancyParams::default()).ok(),
+            Some(m)
+        );
     }
 
     #[test]
@@ -180,7 +189,14 @@ mod tests {
         assert!(m.is_noop(v, m.miss));
         assert!(!m.is_occupied(v));
         m.apply(&mut v, m.hit);
-        assert!((probability(v) - 0.1192 / (1.0 - 0.1192) * 0.7 / 0.3 / (1.0 + 0.1192 / (1.0 - 0.1192) * 0.7 / 0.3)).abs() < 1e-5);
+        assert!(
+            (probability(v)
+                - 0.1192 / (1.0 - 0.1192) * 0.7
+                    / 0.3
+                    / (1.0 + 0.1192 / (1.0 - 0.1192) * 0.7 / 0.3))
+                .abs()
+                < 1e-5
+        );
     }
 
     #[test]

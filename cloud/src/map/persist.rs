@@ -38,7 +38,13 @@ impl SemanticOctree {
         b.extend_from_slice(&cfg.resolution_m.to_le_bytes());
         b.extend_from_slice(&(cfg.n_classes as u32).to_le_bytes());
         let o = cfg.occupancy;
-        for v in [o.prob_hit, o.prob_miss, o.clamp_min, o.clamp_max, o.occupancy_threshold] {
+        for v in [
+            o.prob_hit,
+            o.prob_miss,
+            o.clamp_min,
+            o.clamp_max,
+            o.occupancy_threshold,
+        ] {
             b.extend_from_slice(&v.to_le_bytes());
         }
         b.extend_from_slice(&cfg.fusion.likelihood_floor.to_le_bytes());
@@ -84,7 +90,9 @@ impl SemanticOctree {
         }
         let version = rd.u32()?;
         if version != VERSION {
-            return Err(bad(&format!("format version {version}, this build reads {VERSION}")));
+            return Err(bad(&format!(
+                "format version {version}, this build reads {VERSION}"
+            )));
         }
         let resolution_m = rd.f64()?;
         let n_classes = rd.u32()? as usize;
@@ -202,5 +210,69 @@ impl<R: Read> Reader<'_, R> {
     }
     fn f64(&mut self) -> CloudResult<f64> {
         self.array().map(f64::from_le_bytes)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::scan::InsertConfig;
+    use super::super::semantic_map::test_scan;
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn load_of_save_is_the_same_map() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.05, 6)).expect("map");
+        for k in 0..2 {
+            map.insert_scan(
+                &test_scan(6, Point3::new(0.0, 0.1 * f64::from(k), 0.0)),
+                &InsertConfig::default(),
+            )
+            .expect("insert");
+        }
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("map.slmap");
+        map.save(&path).expect("save");
+        let back = SemanticOctree::load(&path).expect("load");
+        assert!(back == map);
+        assert_eq!(back.tree().num_nodes(), map.tree().num_nodes());
+        let p = Point3::new(0.01, 0.0, 2.51);
+        assert_eq!(back.query(&p), map.query(&p));
+        // A different map is not equal.
+        let mut other = back;
+        other
+            .insert_points_occupancy_only(
+                Point3::origin(),
+                &[Point3::new(0.3, 0.3, 0.3)],
+                &InsertConfig::default(),
+            )
+            .expect("insert");
+        assert!(other != map);
+        // An empty map too.
+        let empty = SemanticOctree::new(SemanticMapConfig::new(0.1, 3)).expect("map");
+        let mut bytes = Vec::new();
+        empty.save_to(&mut bytes).expect("save");
+        assert!(SemanticOctree::load_from(&mut bytes.as_slice()).expect("load") == empty);
+    }
+
+    #[test]
+    fn damaged_files_are_refused() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.1, 8)).expect("map");
+        map.insert_scan(&test_scan(8, Point3::origin()), &InsertConfig::default())
+            .expect("insert");
+        let mut bytes = Vec::new();
+        map.save_to(&mut bytes).expect("save");
+        let truncated = &bytes[..bytes.len() - 3];
+        assert!(SemanticOctree::load_from(&mut &truncated[..]).is_err());
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(SemanticOctree::load_from(&mut longer.as_slice()).is_err());
+        let mut magic = bytes.clone();
+        magic[0] = b'X';
+        assert!(SemanticOctree::load_from(&mut magic.as_slice()).is_err());
+        let mut version = bytes;
+        version[8] = 9;
+        let err = SemanticOctree::load_from(&mut version.as_slice()).expect_err("version");
+        assert!(err.to_string().contains("version 9"), "{err}");
     }
 }

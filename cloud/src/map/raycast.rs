@@ -14,8 +14,9 @@
 use super::key::{KeyCoder, VoxelKey};
 use super::keyset::{Grid, KeyBits};
 use super::ray::{for_each_ray_key, norm_f32, sub_f32};
+use wide::{f64x4, CmpEq, CmpGt, CmpLt};
 
-/// Rays walked together (4 measured fastest here; 8 spills registers).
+/// Rays walked together: one `f64x4` per field.
 const LANES: usize = 4;
 
 /// A ray's end point and its cell (the caller computed it already).
@@ -120,18 +121,26 @@ impl Origin {
     }
 }
 
-/// Struct-of-arrays state of [`LANES`] rays.
+/// `2^52`: an integer `n` with `0 <= n < 2^31` is stored as `2^52 + n`, whose
+/// low mantissa bits are `n` itself, so it can be read out without a
+/// (saturating, branchy) float-to-int conversion.
+const BIAS: f64 = 4_503_599_627_370_496.0;
+
+/// The state of [`LANES`] rays, an array per field that a step loads as
+/// one packed `f64` vector (keys, cell indices and counts are small
+/// integers, exact in `f64`), so that a step is the same few packed
+/// operations for all of them, and a lane is refilled by plain stores.
 #[derive(Debug, Clone, Copy, Default)]
 struct Lanes {
     t: [[f64; LANES]; 3],
     dt: [[f64; LANES]; 3],
-    step: [[i32; LANES]; 3],
-    didx: [[i32; LANES]; 3],
-    key: [[i32; LANES]; 3],
-    idx: [i32; LANES],
-    end_idx: [i32; LANES],
-    remaining: [i32; LANES],
+    didx: [[f64; LANES]; 3],
+    /// Biased by [`BIAS`].
+    idx: [f64; LANES],
+    end_idx: [f64; LANES],
     length: [f64; LANES],
+    /// The rest of each lane's [`Lane`] (the stepping state is above).
+    rest: [Lane; LANES],
 }
 
 impl Lanes {
@@ -140,68 +149,58 @@ impl Lanes {
         for i in 0..3 {
             self.t[i][l] = lane.t[i];
             self.dt[i][l] = lane.dt[i];
-            self.step[i][l] = lane.step[i];
-            self.didx[i][l] = lane.didx[i];
-            self.key[i][l] = lane.key[i];
+            self.didx[i][l] = f64::from(lane.didx[i]);
         }
-        self.idx[l] = lane.idx;
-        self.end_idx[l] = lane.end_idx;
-        self.remaining[l] = lane.remaining;
+        self.idx[l] = BIAS + f64::from(lane.idx);
+        self.end_idx[l] = BIAS + f64::from(lane.end_idx);
         self.length[l] = lane.length;
+        self.rest[l] = *lane;
     }
 
-    fn get(&self, l: usize) -> Lane {
-        Lane {
-            t: [0, 1, 2].map(|i| self.t[i][l]),
-            dt: [0, 1, 2].map(|i| self.dt[i][l]),
-            step: [0, 1, 2].map(|i| self.step[i][l]),
-            didx: [0, 1, 2].map(|i| self.didx[i][l]),
-            key: [0, 1, 2].map(|i| self.key[i][l]),
-            idx: self.idx[l],
-            end_idx: self.end_idx[l],
-            remaining: self.remaining[l],
-            length: self.length[l],
-        }
+    /// Lane `l` as a [`Lane`] (to finish it alone): its cell index and
+    /// crossing times from here, its key recomputed from the index.
+    fn get(&self, l: usize, grid: &Grid) -> Lane {
+        let mut lane = self.rest[l];
+        lane.t = [0, 1, 2].map(|i| self.t[i][l]);
+        lane.idx = unbias(self.idx[l]);
+        lane.key = grid.rel_key(lane.idx);
+        let travelled: i32 = (0..3)
+            .map(|i| (lane.key[i] - self.rest[l].key[i]).abs())
+            .sum();
+        lane.remaining = self.rest[l].remaining - travelled;
+        lane
     }
 
     /// One DDA step of every lane; bit `l` of the result set when lane `l` is done.
     #[inline(always)]
     fn step(&mut self) -> u32 {
-        let mut sel = [[false; LANES]; 3];
-        for l in 0..LANES {
-            let (t0, t1, t2) = (self.t[0][l], self.t[1][l], self.t[2][l]);
-            // OctoMap's choice: t0 < t1 ? (t0 < t2 ? 0 : 2) : (t1 < t2 ? 1 : 2).
-            let c01 = t0 < t1;
-            let s0 = c01 & (t0 < t2);
-            let s1 = !c01 & (t1 < t2);
-            sel[0][l] = s0;
-            sel[1][l] = s1;
-            sel[2][l] = !(s0 | s1);
-        }
-        for i in 0..3 {
-            for l in 0..LANES {
-                // Adding 0 leaves the other axes as they were (t >= 0, never NaN).
-                self.t[i][l] += if sel[i][l] { self.dt[i][l] } else { 0.0 };
-                self.key[i][l] += if sel[i][l] { self.step[i][l] } else { 0 };
-                self.idx[l] += if sel[i][l] { self.didx[i][l] } else { 0 };
-            }
-        }
-        let mut finished = [false; LANES];
-        for l in 0..LANES {
-            self.remaining[l] -= 1;
-            let at_end = (self.remaining[l] == 0) & (self.idx[l] == self.end_idx[l]);
-            let (t0, t1, t2) = (self.t[0][l], self.t[1][l], self.t[2][l]);
-            // std::min(std::min(t0, t1), t2), as OctoMap takes it.
-            let m = if t1 < t0 { t1 } else { t0 };
-            let m = if t2 < m { t2 } else { m };
-            finished[l] = at_end | (m > self.length[l]);
-        }
-        let mut done = 0u32;
-        for (l, f) in finished.iter().enumerate() {
-            done |= u32::from(*f) << l;
-        }
-        done
+        let [t0, t1, t2] = self.t.map(f64x4::new);
+        // OctoMap's choice: t0 < t1 ? (t0 < t2 ? 0 : 2) : (t1 < t2 ? 1 : 2),
+        // as all-ones / all-zeros lane masks.
+        let c01 = t0.cmp_lt(t1);
+        let s0 = c01 & t0.cmp_lt(t2);
+        let s1 = !c01 & t1.cmp_lt(t2);
+        let s2 = !(s0 | s1);
+        let [d0, d1, d2] = self.dt.map(f64x4::new);
+        // A masked-off increment is +0.0, which leaves t (>= 0) as it was.
+        let (n0, n1, n2) = (t0 + (s0 & d0), t1 + (s1 & d1), t2 + (s2 & d2));
+        self.t = [n0.to_array(), n1.to_array(), n2.to_array()];
+        let [i0, i1, i2] = self.didx.map(f64x4::new);
+        let idx = f64x4::new(self.idx) + ((s0 & i0) | (s1 & i1) | (s2 & i2));
+        self.idx = idx.to_array();
+        // std::min(std::min(t0, t1), t2), as OctoMap takes it (no NaNs here).
+        let m = n0.fast_min(n1).fast_min(n2);
+        // In the end cell: its index, which no other cell of the box has (the
+        // ray's cells are all in the box, see `Sink::visit`).
+        let at_end = idx.cmp_eq(f64x4::new(self.end_idx));
+        (at_end | m.cmp_gt(f64x4::new(self.length))).move_mask() as u32
     }
+}
+
+/// The integer `n` of a biased `2^52 + n` (`0 <= n < 2^31`).
+#[inline(always)]
+fn unbias(x: f64) -> i32 {
+    (x.to_bits() as u32) as i32
 }
 
 /// One DDA step of one ray; `true` with `lane.key` a free cell, `false` when done.
@@ -229,7 +228,7 @@ fn step_one(lane: &mut Lane) -> bool {
 
 /// The bitset being filled and the list of new cells.
 struct Sink<'a> {
-    min: [i32; 3],
+    grid: Grid,
     words: &'a mut [u64],
     out: &'a mut Vec<VoxelKey>,
 }
@@ -245,7 +244,24 @@ impl Sink<'_> {
         if let Some(word) = self.words.get_mut((idx >> 6) as usize) {
             if *word & bit == 0 {
                 *word |= bit;
-                self.out.push(VoxelKey([0, 1, 2].map(|i| (rel[i] + self.min[i]) as u16)));
+                self.out.push(VoxelKey(
+                    [0, 1, 2].map(|i| (rel[i] + self.grid.min[i]) as u16),
+                ));
+            }
+        }
+    }
+
+    /// `visit` by cell index alone: the key is computed only when new.
+    #[inline(always)]
+    fn visit_index(&mut self, idx: i32) {
+        let bit = 1u64 << (idx & 63);
+        if let Some(word) = self.words.get_mut((idx >> 6) as usize) {
+            if *word & bit == 0 {
+                *word |= bit;
+                let rel = self.grid.rel_key(idx);
+                self.out.push(VoxelKey(
+                    [0, 1, 2].map(|i| (rel[i] + self.grid.min[i]) as u16),
+                ));
             }
         }
     }
@@ -254,6 +270,52 @@ impl Sink<'_> {
         while step_one(&mut lane) {
             self.visit(lane.idx, lane.key);
         }
+    }
+}
+
+/// Rays set up at a time: independent set-ups (divisions, a square root)
+/// overlap in the pipeline, where set-up on demand would wait for each.
+const SETUP_BATCH: usize = 128;
+
+/// The rays still to walk, set up in batches.
+struct Pending<'a, 'r> {
+    origin: &'a Origin,
+    rays: std::slice::Iter<'r, RayEnd>,
+    buf: Vec<Lane>,
+    next: usize,
+}
+
+impl Iterator for Pending<'_, '_> {
+    type Item = Lane;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<Lane> {
+        if self.next == self.buf.len() {
+            self.buf.clear();
+            self.next = 0;
+            let origin = self.origin;
+            self.buf.extend(
+                self.rays
+                    .by_ref()
+                    .take(SETUP_BATCH)
+                    .filter_map(|r| origin.lane(r)),
+            );
+            while self.buf.is_empty() {
+                // A whole batch without cells (ends in the origin's cell).
+                if self.rays.len() == 0 {
+                    return None;
+                }
+                self.buf.extend(
+                    self.rays
+                        .by_ref()
+                        .take(SETUP_BATCH)
+                        .filter_map(|r| origin.lane(r)),
+                );
+            }
+        }
+        let lane = self.buf[self.next];
+        self.next += 1;
+        Some(lane)
     }
 }
 
@@ -279,16 +341,7 @@ pub fn cast_rays(
         }
         return;
     }
-    // Compiled again for the widest vector unit found at run time (pulp
-    // inlines the closure into functions built with those target features).
-    if std::env::var_os("SL_PULP").is_some() {
-        pulp::Arch::new().dispatch(
-            #[inline(always)]
-            || cast_rays_dense(coder, origin, rays, seen, out),
-        );
-    } else {
-        cast_rays_dense(coder, origin, rays, seen, out);
-    }
+    cast_rays_dense(coder, origin, rays, seen, out);
 }
 
 #[inline(always)]
@@ -303,12 +356,13 @@ fn cast_rays_dense(
     let Some(origin) = Origin::new(coder, origin, grid) else {
         return; // every ray fails
     };
-    let mut sink = Sink {
-        min: grid.min,
-        words,
-        out,
+    let mut sink = Sink { grid, words, out };
+    let mut pending = Pending {
+        origin: &origin,
+        rays: rays.iter(),
+        buf: Vec::with_capacity(SETUP_BATCH),
+        next: 0,
     };
-    let mut pending = rays.iter().filter_map(|r| origin.lane(r));
     let mut lanes = Lanes::default();
     let mut filled = 0;
     while filled < LANES {
@@ -326,17 +380,16 @@ fn cast_rays_dense(
     }
     if filled < LANES {
         for l in 0..filled {
-            sink.finish(lanes.get(l));
+            sink.finish(lanes.get(l, &grid));
         }
         return;
     }
     // All lanes busy while rays remain.
     loop {
         let done = lanes.step();
-        for l in 0..LANES {
+        for (l, i) in lanes.idx.iter().enumerate() {
             if done & (1 << l) == 0 {
-                let key = [lanes.key[0][l], lanes.key[1][l], lanes.key[2][l]];
-                sink.visit(lanes.idx[l], key);
+                sink.visit_index(unbias(*i));
             }
         }
         if done == 0 {
@@ -354,7 +407,7 @@ fn cast_rays_dense(
         if active.contains(&false) {
             // Out of rays: finish the others one by one.
             for l in (0..LANES).filter(|&l| active[l]) {
-                sink.finish(lanes.get(l));
+                sink.finish(lanes.get(l, &grid));
             }
             return;
         }
@@ -389,7 +442,13 @@ mod tests {
                 .map(|_| [0, 1, 2].map(|_| (rand() * 6.0 - 3.0) as f32))
                 .collect();
             // Axis-aligned, diagonal and degenerate rays too.
-            ends.extend([[0.3, -0.2, 2.5], [0.3, 1.0, 1.1], [1.3, 0.8, 2.1], o, [0.31, -0.2, 1.1]]);
+            ends.extend([
+                [0.3, -0.2, 2.5],
+                [0.3, 1.0, 1.1],
+                [1.3, 0.8, 2.1],
+                o,
+                [0.31, -0.2, 1.1],
+            ]);
             let mut expected = Vec::new();
             let mut ray = KeyRay::new();
             let mut set = std::collections::HashSet::new();
@@ -421,8 +480,8 @@ mod tests {
 mod timing {
     use super::super::keyset::KeyBox;
     use super::super::ray::for_each_ray_key;
-    use super::*;
     use super::tests;
+    use super::*;
 
     /// `cargo test --release -p semlink-cloud raycast::timing -- --ignored --nocapture`
     #[test]

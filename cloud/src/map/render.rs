@@ -179,7 +179,9 @@ fn draw_scale_bar(img: &mut RgbImage, mpp: f64) -> f64 {
     let (w, h) = img.dimensions();
     let target = f64::from(w) * mpp / 5.0;
     let mut len = 0.01;
-    for l in [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0] {
+    for l in [
+        0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0,
+    ] {
         if l <= target {
             len = l;
         }
@@ -198,4 +200,70 @@ fn draw_scale_bar(img: &mut RgbImage, mpp: f64) -> f64 {
         }
     }
     len
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::scan::InsertConfig;
+    use super::super::semantic_map::{test_scan, SemanticMapConfig};
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn top_down_shows_the_top_most_class() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.05, 8)).expect("map");
+        map.insert_scan(&test_scan(8, Point3::origin()), &InsertConfig::default())
+            .expect("insert");
+        let flat = RenderConfig {
+            up: UpAxis::NegY,
+            shade_by_height: false,
+            ..RenderConfig::default()
+        };
+        let (img, info) = map.render_top_down(&flat).expect("render");
+        assert_eq!(info.metres_per_pixel, 0.05);
+        assert!(info.scale_bar_m.is_some());
+        // -y up: right = x, image up = z.
+        let px = |x: f64, z: f64| {
+            (
+                ((x - info.top_left_m[0]) / info.metres_per_pixel) as u32,
+                ((info.top_left_m[1] - z) / info.metres_per_pixel) as u32,
+            )
+        };
+        let (u, v) = px(0.01, 1.01);
+        assert_eq!(img.get_pixel(u, v).0, map.palette().color(5), "floor");
+        let (u, v) = px(0.01, 2.51);
+        assert_eq!(img.get_pixel(u, v).0, map.palette().color(2), "wall");
+        let (u, v) = px(0.01, 0.1);
+        assert_eq!(*img.get_pixel(u, v), BACKGROUND, "nothing seen there");
+        // z up: the wall's top row is the top-most at (x, y = 0).
+        let (img_z, info_z) = map
+            .render_top_down(&RenderConfig {
+                up: UpAxis::Z,
+                shade_by_height: false,
+                ..RenderConfig::default()
+            })
+            .expect("render");
+        let u = ((0.01 - info_z.top_left_m[0]) / 0.05) as u32;
+        let v = ((info_z.top_left_m[1] - 0.01) / 0.05) as u32;
+        assert_eq!(img_z.get_pixel(u, v).0, map.palette().color(2));
+        // A gravity vector along +y is the same as -y up.
+        let (img_g, _) = map
+            .render_top_down(&RenderConfig {
+                up: UpAxis::Gravity(nalgebra::Vector3::new(0.0, 9.81, 0.0)),
+                ..flat
+            })
+            .expect("render");
+        assert_eq!(img_g, img);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("top.png");
+        let written = map.write_top_down_png(&path, &flat).expect("png");
+        assert_eq!(written, info);
+        assert_eq!(image::open(&path).expect("png").to_rgb8(), img);
+        assert!(map
+            .render_top_down(&RenderConfig {
+                metres_per_pixel: Some(1e-5),
+                ..flat
+            })
+            .is_err());
+    }
 }

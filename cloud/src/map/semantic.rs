@@ -189,7 +189,11 @@ impl ClassDistributions {
 /// nothing), floored, renormalised, written to `out`.
 pub fn likelihood(probs: &[f32], floor: f32, out: &mut [f32]) {
     let n = probs.len();
-    let sum: f32 = probs.iter().map(|p| p.max(0.0)).filter(|p| p.is_finite()).sum();
+    let sum: f32 = probs
+        .iter()
+        .map(|p| p.max(0.0))
+        .filter(|p| p.is_finite())
+        .sum();
     if !(sum > 0.0 && sum.is_finite()) {
         out.fill(1.0 / n as f32);
         return;
@@ -259,7 +263,11 @@ mod tests {
         assert_eq!(class, 3);
         assert!(conf > 0.999, "{conf}");
         let bound = cfg.posterior_floor / (1.0 + n as f32 * cfg.posterior_floor);
-        assert!(arena.get(i).iter().all(|&p| p >= bound), "{:?}", arena.get(i));
+        assert!(
+            arena.get(i).iter().all(|&p| p >= bound),
+            "{:?}",
+            arena.get(i)
+        );
         // A certain observation of class 0 is floored: class 3 is not ruled out.
         likelihood(&[1.0, 0.0, 0.0, 0.0, 0.0], cfg.likelihood_floor, &mut l);
         let floor = cfg.likelihood_floor / (1.0 + n as f32 * cfg.likelihood_floor);

@@ -116,7 +116,9 @@ impl SemanticOctree {
             classes: classes.unwrap_or_else(|| ClassDistributions::new(cfg.n_classes)),
             model: OccupancyModel::new(cfg.occupancy)?,
             fusion: cfg.fusion,
-            palette: cfg.palette.unwrap_or_else(|| Palette::pascal(cfg.n_classes)),
+            palette: cfg
+                .palette
+                .unwrap_or_else(|| Palette::pascal(cfg.n_classes)),
             scratch: ScanScratch::default(),
             keys: ScanKeys::default(),
             observations: Vec::new(),
@@ -221,10 +223,13 @@ impl SemanticOctree {
         self.entries
             .extend(self.keys.free.iter().map(|k| (k.morton(), FREE)));
         let labelled = class_probs.is_some();
-        self.entries
-            .extend(self.keys.occupied.iter().enumerate().map(|(i, k)| {
-                (k.morton(), if labelled { i as u32 } else { HIT_UNLABELLED })
-            }));
+        self.entries.extend(
+            self.keys
+                .occupied
+                .iter()
+                .enumerate()
+                .map(|(i, k)| (k.morton(), if labelled { i as u32 } else { HIT_UNLABELLED })),
+        );
         self.entries.sort_unstable_by_key(|e| e.0);
         let t1 = Instant::now();
 
@@ -291,7 +296,10 @@ impl SemanticOctree {
             if !is_in_range(origin, *p, max_range_m) {
                 continue;
             }
-            let Some(i) = coder.key_from_f32([p.x, p.y, p.z]).and_then(|k| index.get(&k)) else {
+            let Some(i) = coder
+                .key_from_f32([p.x, p.y, p.z])
+                .and_then(|k| index.get(&k))
+            else {
                 continue;
             };
             let acc = &mut self.observations[*i as usize * n..(*i as usize + 1) * n];
@@ -312,7 +320,9 @@ impl SemanticOctree {
 
     fn info(&self, key: VoxelKey, depth: u8, cell: &SemanticCell) -> VoxelInfo {
         let occupied = self.model.is_occupied(cell.log_odds);
-        let class = cell.has_classes().then(|| self.classes.argmax(cell.classes));
+        let class = cell
+            .has_classes()
+            .then(|| self.classes.argmax(cell.classes));
         VoxelInfo {
             key,
             depth,
@@ -380,11 +390,126 @@ impl PartialEq for SemanticOctree {
                 a.log_odds == b.log_odds
                     && match (a.has_classes(), b.has_classes()) {
                         (false, false) => true,
-                        (true, true) => {
-                            self.classes.get(a.classes) == other.classes.get(b.classes)
-                        }
+                        (true, true) => self.classes.get(a.classes) == other.classes.get(b.classes),
                         _ => false,
                     }
             })
+    }
+}
+
+/// A small labelled scene for tests: a wall (z = 2.5, class 2) and a floor
+/// (y = -1, class 5), with a confused segmenter.
+#[cfg(test)]
+pub(crate) fn test_scan(n_classes: usize, origin: Point3<f64>) -> LabelledScan {
+    let mut scan = LabelledScan {
+        origin_in_world: origin,
+        ..LabelledScan::default()
+    };
+    for i in 0..40 {
+        for j in 0..30 {
+            let (x, t) = (i as f32 * 0.05 - 1.0, j as f32 * 0.05);
+            for (p, class) in [
+                (Point3::new(x, t - 0.8, 2.5), 2usize),
+                (Point3::new(x, -1.0, t + 0.6), 5usize),
+            ] {
+                scan.points_in_world.push(p);
+                let mut probs = vec![0.3 / (n_classes - 1) as f32; n_classes];
+                probs[class] = 0.7;
+                scan.class_probs.extend(probs);
+            }
+        }
+    }
+    scan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labelled_scans_fuse_into_classes() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.05, 8)).expect("map");
+        let cfg = InsertConfig::default();
+        for k in 0..4 {
+            let scan = test_scan(8, Point3::new(0.05 * f64::from(k), 0.0, 0.0));
+            let stats = map.insert_scan(&scan, &cfg).expect("insert");
+            assert_eq!(stats.points, scan.points_in_world.len());
+            assert!(stats.free_cells > 1000);
+        }
+        let wall = map
+            .query(&Point3::new(0.01, 0.0, 2.51))
+            .expect("wall known");
+        assert!(wall.occupied);
+        let (class, conf) = wall.class.expect("labelled");
+        assert_eq!(class, 2);
+        assert!(conf > 0.9, "{conf}");
+        assert_eq!(wall.color, Some(map.palette().color(2)));
+        let floor = map
+            .query(&Point3::new(0.2, -0.99, 1.0))
+            .expect("floor known");
+        assert_eq!(floor.class.map(|c| c.0), Some(5));
+        let dist = map
+            .class_distribution(&Point3::new(0.2, -0.99, 1.0))
+            .expect("dist");
+        assert!((dist.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        let air = map.query(&Point3::new(0.0, 0.0, 1.2)).expect("air known");
+        assert!(!air.occupied && air.class.is_none() && air.color.is_none());
+        assert!(map.query(&Point3::new(0.0, 5.0, -3.0)).is_none());
+        let occupied = map.occupied_leaves().count();
+        assert!(occupied > 1000 && occupied < map.leaves().count());
+        assert!(map.occupied_leaves().all(|v| v.class.is_some()));
+        assert!(map.memory_bytes() > 0 && map.allocated_bytes() >= map.memory_bytes() / 2);
+
+        // Occupancy only: grey, unlabelled cells.
+        let pts = [Point3::new(0.5f32, 0.5, 1.5)];
+        map.insert_points_occupancy_only(Point3::origin(), &pts, &cfg)
+            .expect("insert");
+        let v = map.query(&Point3::new(0.5, 0.5, 1.5)).expect("known");
+        assert!(v.occupied && v.class.is_none());
+        assert_eq!(v.color, Some(UNLABELLED));
+
+        // Rebuild after a loop closure.
+        map.clear();
+        assert!(map.tree().is_empty() && map.classes().is_empty());
+        map.insert_scan(&test_scan(8, Point3::origin()), &cfg)
+            .expect("insert");
+        assert!(map.query(&Point3::new(0.01, 0.0, 2.51)).is_some());
+    }
+
+    #[test]
+    fn scans_without_free_space_and_malformed_scans() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.1, 8)).expect("map");
+        let cfg = InsertConfig {
+            free_space: false,
+            ..InsertConfig::default()
+        };
+        let stats = map
+            .insert_scan(&test_scan(8, Point3::origin()), &cfg)
+            .expect("insert");
+        assert_eq!(stats.free_cells, 0);
+        assert_eq!(map.leaves().filter(|v| !v.occupied).count(), 0);
+        let mut bad = test_scan(8, Point3::origin());
+        bad.class_probs.pop();
+        assert!(map.insert_scan(&bad, &cfg).is_err());
+        assert!(SemanticOctree::new(SemanticMapConfig::new(0.1, 0)).is_err());
+        assert!(SemanticOctree::new(SemanticMapConfig::new(-1.0, 3)).is_err());
+    }
+
+    #[test]
+    fn far_points_only_clear_space() {
+        let mut map = SemanticOctree::new(SemanticMapConfig::new(0.1, 3)).expect("map");
+        let scan = LabelledScan {
+            origin_in_world: Point3::origin(),
+            points_in_world: vec![Point3::new(0.0, 0.0, 8.0)],
+            class_probs: vec![0.1, 0.8, 0.1],
+        };
+        let stats = map
+            .insert_scan(&scan, &InsertConfig::default())
+            .expect("insert");
+        assert_eq!((stats.out_of_range, stats.occupied_cells), (1, 0));
+        assert!(map
+            .query(&Point3::new(0.0, 0.0, 4.5))
+            .is_some_and(|v| !v.occupied));
+        assert!(map.query(&Point3::new(0.0, 0.0, 5.5)).is_none());
     }
 }

@@ -43,7 +43,11 @@ impl ScanScratch {
     pub fn allocated_bytes(&self) -> usize {
         self.rays.capacity() * std::mem::size_of::<RayEnd>()
             + self.hits.capacity() * 6
-            + self.seen.iter().map(KeyBits::allocated_bytes).sum::<usize>()
+            + self
+                .seen
+                .iter()
+                .map(KeyBits::allocated_bytes)
+                .sum::<usize>()
             + self.lists.iter().map(|l| l.capacity() * 6).sum::<usize>()
     }
 }
@@ -146,7 +150,12 @@ pub fn compute_update(
             scratch
                 .rays
                 .par_chunks(chunk)
-                .zip(scratch.seen.par_iter_mut().zip(scratch.lists.par_iter_mut()))
+                .zip(
+                    scratch
+                        .seen
+                        .par_iter_mut()
+                        .zip(scratch.lists.par_iter_mut()),
+                )
                 .for_each(cast);
         }
         let (first, rest) = scratch.seen.split_at_mut(1);
@@ -219,4 +228,122 @@ fn occupied_only(
 #[inline]
 pub fn is_in_range(origin: Point3<f32>, p: Point3<f32>, max_range_m: Option<f64>) -> bool {
     ray_end([origin.x, origin.y, origin.z], [p.x, p.y, p.z], max_range_m).is_some()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::key::KeySet;
+    use super::super::ray::{for_each_ray_key, KeyRay};
+    use super::*;
+
+    /// OctoMap's `computeUpdate`, transcribed with hash sets.
+    fn reference(
+        coder: &KeyCoder,
+        o: Point3<f32>,
+        points: &[Point3<f32>],
+        max_range: Option<f64>,
+    ) -> (KeySet, KeySet) {
+        let (mut free, mut occupied) = (KeySet::default(), KeySet::default());
+        let o3 = [o.x, o.y, o.z];
+        let mut ray = KeyRay::new();
+        for p in points {
+            let p3 = [p.x, p.y, p.z];
+            if max_range.is_none_or(|r| norm_f32(sub_f32(p3, o3)) <= r) {
+                if ray.compute(coder, o3, p3) {
+                    free.extend(ray.keys().iter().copied());
+                }
+                if let Some(k) = coder.key_from_f32(p3) {
+                    occupied.insert(k);
+                }
+            } else {
+                let end = cut_at_range(o3, p3, max_range.unwrap_or(0.0));
+                for_each_ray_key(coder, o3, end, |k| {
+                    free.insert(k);
+                });
+            }
+        }
+        free.retain(|k| !occupied.contains(k));
+        (free, occupied)
+    }
+
+    fn scan(n: usize, seed: u64) -> Vec<Point3<f32>> {
+        let mut rng = seed;
+        let mut rand = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f32 / (1u64 << 53) as f32
+        };
+        (0..n)
+            .map(|i| {
+                // A wall at z ≈ 2-3 m and some far points.
+                let far = i % 17 == 0;
+                Point3::new(
+                    rand() * 4.0 - 2.0,
+                    rand() * 3.0 - 1.5,
+                    if far { 7.0 + rand() } else { 2.0 + rand() },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn cells_are_octomaps_compute_update() {
+        let coder = KeyCoder::new(0.05);
+        let o = Point3::new(0.11f32, -0.07, 0.02);
+        let points = scan(4000, 0xdead_beef_1234_5678);
+        let mut scratch = ScanScratch::default();
+        let mut out = ScanKeys::default();
+        for (max_range, threads, free_space) in [
+            (Some(5.0), 1, true),
+            (None, 1, true),
+            (Some(2.5), 3, true),
+            (Some(5.0), 1, false),
+        ] {
+            let cfg = UpdateConfig {
+                free_space,
+                max_range_m: max_range,
+                threads,
+            };
+            compute_update(&coder, o, &points, &cfg, &mut scratch, &mut out);
+            let (free, occupied) = reference(&coder, o, &points, max_range);
+            let got_occ: KeySet = out.occupied.iter().copied().collect();
+            assert_eq!(got_occ.len(), out.occupied.len(), "occupied listed twice");
+            assert_eq!(got_occ, occupied, "{cfg:?}");
+            let got_free: KeySet = out.free.iter().copied().collect();
+            assert_eq!(got_free.len(), out.free.len(), "free listed twice");
+            if free_space {
+                assert_eq!(got_free, free, "{cfg:?}");
+            } else {
+                assert!(out.free.is_empty());
+            }
+            let expected_far = points
+                .iter()
+                .filter(|p| {
+                    max_range
+                        .is_some_and(|r| norm_f32(sub_f32([p.x, p.y, p.z], [o.x, o.y, o.z])) > r)
+                })
+                .count();
+            assert_eq!(out.out_of_range, expected_far, "{cfg:?}");
+        }
+    }
+
+    #[test]
+    fn empty_scans_and_origins_outside_the_tree() {
+        let coder = KeyCoder::new(0.01);
+        let mut scratch = ScanScratch::default();
+        let mut out = ScanKeys::default();
+        let cfg = UpdateConfig {
+            free_space: true,
+            max_range_m: None,
+            threads: 1,
+        };
+        compute_update(&coder, Point3::origin(), &[], &cfg, &mut scratch, &mut out);
+        assert!(out.free.is_empty() && out.occupied.is_empty());
+        let far = Point3::new(1000.0f32, 0.0, 0.0);
+        let pts = [Point3::new(0.5f32, 0.5, 0.5), Point3::new(0.5, 0.5, 0.515)];
+        compute_update(&coder, far, &pts, &cfg, &mut scratch, &mut out);
+        assert_eq!(out.occupied.len(), 2);
+        assert!(out.free.is_empty());
+    }
 }

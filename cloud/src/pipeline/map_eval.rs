@@ -48,9 +48,16 @@ pub fn evaluate_labels(
     max_depth_m: f64,
 ) -> CloudResult<LabelEvaluation> {
     let gt = groundtruth.ok_or_else(|| {
-        CloudError::Internal(format!("{}: labelled but without groundtruth.txt", dir.display()))
+        CloudError::Internal(format!(
+            "{}: labelled but without groundtruth.txt",
+            dir.display()
+        ))
     })?;
-    let gt_at = |stamp: u64| gt.iter().find(|p| p.stamp_ns == stamp).map(|p| p.world_from_camera);
+    let gt_at = |stamp: u64| {
+        gt.iter()
+            .find(|p| p.stamp_ns == stamp)
+            .map(|p| p.world_from_camera)
+    };
     let dump = TumDump::open(dir)?;
     let labels = label_index(dir)?;
     let map = result.mapper.tree();
@@ -70,10 +77,16 @@ pub fn evaluate_labels(
         .map(|(i, s)| (s.0, i))
         .collect();
     let mut camera: Option<(Camera, UndistortGrid)> = None;
-    for f in result.frames.iter().filter(|f| f.world_from_camera.is_some()) {
-        let (Some(&i), Some(file), Some(pose)) =
-            (by_stamp.get(&f.stamp_ns), labels.get(&f.stamp_ns), gt_at(f.stamp_ns))
-        else {
+    for f in result
+        .frames
+        .iter()
+        .filter(|f| f.world_from_camera.is_some())
+    {
+        let (Some(&i), Some(file), Some(pose)) = (
+            by_stamp.get(&f.stamp_ns),
+            labels.get(&f.stamp_ns),
+            gt_at(f.stamp_ns),
+        ) else {
             continue;
         };
         let frame = dump.load(i)?;
@@ -86,10 +99,24 @@ pub fn evaluate_labels(
         let (cols, rows) = f.grid;
         let grid_truth: Vec<u8> = (0..rows)
             .flat_map(|r| (0..cols).map(move |c| (c, r)))
-            .map(|(c, r)| truth.get_pixel((c * STEP).min(frame.width() - 1), (r * STEP).min(frame.height() - 1)).0[0])
+            .map(|(c, r)| {
+                truth
+                    .get_pixel(
+                        (c * STEP).min(frame.width() - 1),
+                        (r * STEP).min(frame.height() - 1),
+                    )
+                    .0[0]
+            })
             .collect();
         confusion.add(&grid_truth, &f.labels);
-        voxels.add_frame(cam, grid, &frame.depth, &truth, &(map_from_gt * pose), max_depth_m);
+        voxels.add_frame(
+            cam,
+            grid,
+            &frame.depth,
+            &truth,
+            &(map_from_gt * pose),
+            max_depth_m,
+        );
     }
     let coder = *map.tree().coder();
     let accuracy = voxels.compare(|key| {

@@ -33,6 +33,8 @@ pub struct SegmentedFrame {
     pub labels: Vec<u8>,
     pub grid: (u32, u32),
     pub segment_ms: f64,
+    /// Frame received → its labelled scan ready (queueing + segmentation).
+    pub labelled_after_ms: f64,
     pub received: Instant,
 }
 
@@ -55,6 +57,9 @@ pub fn spawn_segmentation(
     let thread = std::thread::Builder::new()
         .name("segmentation".into())
         .spawn(move || {
+            // OpenMP's thread count is per thread: set it here, where libtorch runs, or
+            // its two spinning OpenMP workers take the tracker's core.
+            tch::set_num_threads(1);
             let mut camera: Option<(Camera, UndistortGrid, Intrinsics)> = None;
             for job in rx {
                 let frame = &job.frame;
@@ -96,6 +101,7 @@ pub fn spawn_segmentation(
                             labels: labels.labels(),
                             grid: (cols, rows),
                             segment_ms,
+                            labelled_after_ms: job.received.elapsed().as_secs_f64() * 1e3,
                             received: job.received,
                         }
                     });
@@ -126,6 +132,7 @@ pub struct MappedFrame {
     /// Frame received → its points in the map; `None` when it had no pose.
     pub update_ms: Option<f64>,
     pub segment_ms: f64,
+    pub labelled_after_ms: f64,
     pub update: MapUpdate,
     pub labels: Vec<u8>,
     pub grid: (u32, u32),
@@ -163,9 +170,13 @@ pub fn spawn_mapping(
                         world_from_camera: p.world_from_camera,
                         anchor: None,
                     }),
-                    PoseSource::Localizer(events) => {
-                        next_pose(events, seg.stamp_ns, &mut mapper, &mut trajectory, &mut loops_closed)?
-                    }
+                    PoseSource::Localizer(events) => next_pose(
+                        events,
+                        seg.stamp_ns,
+                        &mut mapper,
+                        &mut trajectory,
+                        &mut loops_closed,
+                    )?,
                 };
                 let (update, update_ms) = match pose {
                     Some(p) => {
@@ -178,6 +189,7 @@ pub fn spawn_mapping(
                     stamp_ns: seg.stamp_ns,
                     update_ms,
                     segment_ms: seg.segment_ms,
+                    labelled_after_ms: seg.labelled_after_ms,
                     update,
                     labels: seg.labels,
                     grid: seg.grid,
@@ -210,6 +222,7 @@ fn next_pose(
             .map_err(|_| CloudError::Internal("the localization thread ended early".into()))?;
         match ev {
             LocalizerEvent::Pose(p) if p.stamp_ns == stamp_ns => {
+                tracing::debug!(track_ms = p.ms, "pose");
                 return Ok(p.world_from_camera.map(|w| FramePose {
                     world_from_camera: w,
                     anchor: p.anchor,

@@ -2,6 +2,8 @@
 //! segmentation, mapping) offline, writing the map as `.ot`, PLY, PNG and a resumable file.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::TrySendError;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -11,7 +13,7 @@ use semlink_rgbd::tum::TumDump;
 
 use super::localize::{spawn, LocalizerInput};
 use super::mapping::{spawn_mapping, spawn_segmentation, MappingResult, PoseSource, SegmentInput};
-use super::replay::{frame_bar, percentile, spawn_paced_decoder, ColourPath, Pace, TrackCodec};
+use super::replay::{frame_bar, percentile, spawn_paced_decoder, ColourPath, Pace, Speed, TrackCodec};
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::trajectory::{write_tum, StampedPose};
@@ -46,6 +48,9 @@ pub struct MapArgs {
     /// time is what a robot sees; `fast`: as fast as the threads go (queueing included).
     #[arg(long, value_enum, default_value = "recorded")]
     pub pace: Pace,
+    /// Replay speed with `--pace recorded` (0.5: half the recorded frame rate).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
     #[arg(long, value_enum, default_value = "track")]
     pub poses: PoseChoice,
     #[command(flatten)]
@@ -83,13 +88,21 @@ pub struct MapReport {
     pub dump: String,
     pub frames: usize,
     pub mapped_frames: usize,
+    /// Frames tracked but left out of the map because segmentation was behind
+    /// (`--pace recorded` only).
+    pub frames_not_segmented: usize,
     pub pace: Pace,
+    pub speed: f64,
     /// Frame received (decoded) → its points in the map.
     pub update_ms_median: f64,
     pub update_ms_p95: f64,
     pub segment_ms_median: f64,
+    /// Frame received → labelled scan ready (the rest of the update waits for its pose).
+    pub labelled_ms_median: f64,
     pub insert_ms_median: f64,
     pub points_inserted: usize,
+    /// Cells updated as free by ray casting, over all frames.
+    pub free_cell_updates: usize,
     pub leaves: usize,
     pub occupied_leaves: usize,
     pub memory_bytes: usize,
@@ -102,12 +115,20 @@ pub struct MapReport {
 }
 
 pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
+    if !(0.01..=100.0).contains(&args.speed) {
+        return Err(CloudError::Internal("--speed must be within 0.01..100".into()));
+    }
     if !(0.005..=1.0).contains(&args.resolution_m) {
-        return Err(CloudError::Internal("--resolution-m must be within 0.005..1".into()));
+        return Err(CloudError::Internal(
+            "--resolution-m must be within 0.005..1".into(),
+        ));
     }
     let dump = TumDump::open(&args.dump)?;
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
-        CloudError::Internal(format!("{}: no camera.txt / intrinsics", args.dump.display()))
+        CloudError::Internal(format!(
+            "{}: no camera.txt / intrinsics",
+            args.dump.display()
+        ))
     })?;
     let groundtruth: Option<Vec<StampedPose>> = dump
         .groundtruth()
@@ -145,27 +166,41 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CloudError::Internal(format!("creating {}: {e}", args.out.display())))?;
 
-    let seg = spawn_segmentation(segmenter, args.max_depth_m, args.resolution_m, 4)
+    // One frame waiting at most when paced like a robot: latency stays bounded.
+    let seg_queue = if args.pace == Pace::Recorded { 1 } else { 4 };
+    let seg = spawn_segmentation(segmenter, args.max_depth_m, args.resolution_m, seg_queue)
         .map_err(|e| CloudError::Internal(e.to_string()))?;
     let (loc_input, poses, loc_thread) = match args.poses {
         PoseChoice::Track => {
-            let loc = spawn(TrackerConfig::default(), 4).map_err(|e| CloudError::Internal(e.to_string()))?;
-            (Some(loc.input), PoseSource::Localizer(loc.events), Some(loc.thread))
+            let loc = spawn(TrackerConfig::default(), 4)
+                .map_err(|e| CloudError::Internal(e.to_string()))?;
+            (
+                Some(loc.input),
+                PoseSource::Localizer(loc.events),
+                Some(loc.thread),
+            )
         }
         PoseChoice::Groundtruth => {
             let gt = groundtruth.clone().ok_or_else(|| {
-                CloudError::Internal(format!("{}: no groundtruth.txt for --poses groundtruth", args.dump.display()))
+                CloudError::Internal(format!(
+                    "{}: no groundtruth.txt for --poses groundtruth",
+                    args.dump.display()
+                ))
             })?;
             (None, PoseSource::Given(associate_poses(&dump, &gt)), None)
         }
     };
-    let mapping = spawn_mapping(mapper, seg.output, poses).map_err(|e| CloudError::Internal(e.to_string()))?;
+    let mapping = spawn_mapping(mapper, seg.output, poses)
+        .map_err(|e| CloudError::Internal(e.to_string()))?;
     let bar = frame_bar(progress, n, "decoded");
     let seg_input = seg.input;
     let k = intrinsics.clone();
     let bar_feed = bar.clone();
+    let not_segmented = Arc::new(AtomicUsize::new(0));
+    let skipped = Arc::clone(&not_segmented);
+    let pace = args.pace;
     let colour = ColourPath::new(args.codec, args.jpeg_quality)?;
-    let decoder = spawn_paced_decoder(dump, colour, n, args.pace, move |frame| {
+    let decoder = spawn_paced_decoder(dump, colour, n, (pace, Speed(args.speed)), move |frame| {
         let received = Instant::now();
         let frame = Arc::new(frame);
         if let Some(loc) = &loc_input {
@@ -180,13 +215,25 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
         if let Some(b) = &bar_feed {
             b.inc(1);
         }
-        seg_input
-            .send(SegmentInput {
-                frame,
-                intrinsics: k.clone(),
-                received,
-            })
-            .is_ok()
+        let job = SegmentInput {
+            frame,
+            intrinsics: k.clone(),
+            received,
+        };
+        match pace {
+            // As frames come from a robot: every frame is tracked, but when segmentation
+            // is behind, a frame is left out of the map rather than queued (bounded
+            // latency, as the edge drops rather than delays when its link is slow).
+            Pace::Recorded => match seg_input.try_send(job) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) => {
+                    skipped.fetch_add(1, Ordering::Relaxed);
+                    true
+                }
+                Err(TrySendError::Disconnected(_)) => false,
+            },
+            Pace::Fast => seg_input.send(job).is_ok(),
+        }
     })?;
     let unreadable = decoder
         .join()
@@ -204,7 +251,15 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     if !unreadable.is_empty() {
         tracing::warn!(frames = unreadable.len(), "unreadable frames skipped");
     }
-    finish(args, result, groundtruth.as_deref(), &intrinsics, &classes, n)
+    let skipped = not_segmented.load(Ordering::Relaxed);
+    finish(
+        args,
+        result,
+        groundtruth.as_deref(),
+        &intrinsics,
+        &classes,
+        (n, skipped),
+    )
 }
 
 /// Ground-truth pose per associated frame: the nearest within 20 ms (TUM's is 100 Hz).
@@ -233,7 +288,7 @@ fn finish(
     groundtruth: Option<&[StampedPose]>,
     intrinsics: &semlink_proto::Intrinsics,
     classes: &semlink_nn::classes::ClassList,
-    n: usize,
+    (n, not_segmented): (usize, usize),
 ) -> CloudResult<MapReport> {
     let map = result.mapper.tree();
     let out = &args.out;
@@ -261,40 +316,69 @@ fn finish(
         None => result
             .frames
             .iter()
-            .filter_map(|f| f.world_from_camera.map(|w| StampedPose { stamp_ns: f.stamp_ns, world_from_camera: w }))
+            .filter_map(|f| {
+                f.world_from_camera.map(|w| StampedPose {
+                    stamp_ns: f.stamp_ns,
+                    world_from_camera: w,
+                })
+            })
             .collect(),
     };
-    write_tum(&file("trajectory.txt"), &trajectory, &format!("semlink-cloud map {}", args.dump.display()))?;
+    write_tum(
+        &file("trajectory.txt"),
+        &trajectory,
+        &format!("semlink-cloud map {}", args.dump.display()),
+    )?;
     let trajectory_error = match (args.poses, groundtruth) {
         (PoseChoice::Track, Some(gt)) => Some(evaluate(gt, &trajectory, DEFAULT_MAX_DIFF_NS)),
         _ => None,
     };
-    let labels = if args.dump.join(semlink_nn::segment::dataset::LABEL_INDEX).exists() {
-        Some(evaluate_labels(&args.dump, &result, intrinsics, groundtruth, classes, args.max_depth_m)?)
+    let labels = if args
+        .dump
+        .join(semlink_nn::segment::dataset::LABEL_INDEX)
+        .exists()
+    {
+        Some(evaluate_labels(
+            &args.dump,
+            &result,
+            intrinsics,
+            groundtruth,
+            classes,
+            args.max_depth_m,
+        )?)
     } else {
         None
     };
     let mut update: Vec<f64> = result.frames.iter().filter_map(|f| f.update_ms).collect();
     let mut segment: Vec<f64> = result.frames.iter().map(|f| f.segment_ms).collect();
+    let mut labelled: Vec<f64> = result.frames.iter().map(|f| f.labelled_after_ms).collect();
     let mut insert: Vec<f64> = result
         .frames
         .iter()
         .filter(|f| f.update_ms.is_some())
         .map(|f| f.update.stats.total_s() * 1e3)
         .collect();
-    for v in [&mut update, &mut segment, &mut insert] {
+    for v in [&mut update, &mut segment, &mut labelled, &mut insert] {
         v.sort_by(f64::total_cmp);
     }
     let report = MapReport {
         dump: args.dump.display().to_string(),
         frames: n,
         mapped_frames: update.len(),
+        frames_not_segmented: not_segmented,
         pace: args.pace,
+        speed: args.speed,
         update_ms_median: percentile(&update, 0.5),
         update_ms_p95: percentile(&update, 0.95),
         segment_ms_median: percentile(&segment, 0.5),
+        labelled_ms_median: percentile(&labelled, 0.5),
         insert_ms_median: percentile(&insert, 0.5),
         points_inserted: result.frames.iter().map(|f| f.update.points).sum(),
+        free_cell_updates: result
+            .frames
+            .iter()
+            .map(|f| f.update.stats.free_cells)
+            .sum(),
         leaves: map.leaves().count(),
         occupied_leaves: map.occupied_leaves().count(),
         memory_bytes: map.memory_bytes(),
@@ -305,21 +389,24 @@ fn finish(
         files,
     };
     let path = out.join("report.json");
-    let text = serde_json::to_string_pretty(&report).map_err(|e| CloudError::Internal(e.to_string()))?;
-    std::fs::write(&path, text).map_err(|e| CloudError::Internal(format!("writing {}: {e}", path.display())))?;
+    let text =
+        serde_json::to_string_pretty(&report).map_err(|e| CloudError::Internal(e.to_string()))?;
+    std::fs::write(&path, text)
+        .map_err(|e| CloudError::Internal(format!("writing {}: {e}", path.display())))?;
     Ok(report)
 }
 
 impl MapReport {
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{}: {} frames, {} mapped, {} points in {} leaves ({} occupied), {:.1} MB\n\
+            "{}: {} frames, {} mapped ({} left out: segmentation behind), {} points in {} leaves ({} occupied), {:.1} MB\n\
              mapping update (frame received → in the map): median {:.1} ms, p95 {:.1} ms\n\
              segmentation median {:.1} ms, octree insertion median {:.1} ms\n\
              loops closed {}, map rebuilds {}\n",
             self.dump,
             self.frames,
             self.mapped_frames,
+            self.frames_not_segmented,
             self.points_inserted,
             self.leaves,
             self.occupied_leaves,

@@ -29,9 +29,9 @@ impl ColourPath {
     pub fn new(codec: TrackCodec, jpeg_quality: u8) -> CloudResult<Self> {
         let jpeg = match codec {
             TrackCodec::Raw => None,
-            TrackCodec::Jpeg => {
-                Some(JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?)
-            }
+            TrackCodec::Jpeg => Some(
+                JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?,
+            ),
             TrackCodec::Learned => {
                 return Err(CloudError::Unsupported(
                     "the learned codec has not landed yet: use --codec raw or jpeg".into(),
@@ -64,6 +64,10 @@ pub enum Pace {
     Fast,
 }
 
+/// Replay speed for [`Pace::Recorded`]: 1 is the recorded rate, 0.5 half of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Speed(pub f64);
+
 /// Starts the decode thread over the first `n` frames; `sink` gets each decoded frame and
 /// returns false to stop. Unreadable frames are reported and skipped.
 pub fn spawn_decoder(
@@ -72,14 +76,14 @@ pub fn spawn_decoder(
     n: usize,
     sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
 ) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
-    spawn_paced_decoder(dump, colour, n, Pace::Fast, sink)
+    spawn_paced_decoder(dump, colour, n, (Pace::Fast, Speed(1.0)), sink)
 }
 
 pub fn spawn_paced_decoder(
     dump: TumDump,
     mut colour: ColourPath,
     n: usize,
-    pace: Pace,
+    (pace, speed): (Pace, Speed),
     mut sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
 ) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
     std::thread::Builder::new()
@@ -91,9 +95,8 @@ pub fn spawn_paced_decoder(
             let first = stamps.first().map_or(0, |s| s.0);
             for i in 0..n.min(dump.len()) {
                 if pace == Pace::Recorded {
-                    let due = std::time::Duration::from_nanos(
-                        stamps.get(i).map_or(0, |s| s.0.saturating_sub(first)),
-                    );
+                    let since_first = stamps.get(i).map_or(0, |s| s.0.saturating_sub(first));
+                    let due = std::time::Duration::from_secs_f64(since_first as f64 * 1e-9 / speed.0);
                     if let Some(wait) = due.checked_sub(started.elapsed()) {
                         std::thread::sleep(wait);
                     }

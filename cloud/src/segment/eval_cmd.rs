@@ -52,7 +52,12 @@ pub fn eval_seg(args: &EvalSegArgs, progress: bool) -> CloudResult<EvalSegReport
             })?;
             let truth = load_label(&dir.join(file), frame.width(), frame.height())?;
             let started = std::time::Instant::now();
-            let map = segmenter.segment(&frame.rgb, Some((&frame.depth, scale)), frame.width(), frame.height())?;
+            let map = segmenter.segment(
+                &frame.rgb,
+                Some((&frame.depth, scale)),
+                frame.width(),
+                frame.height(),
+            )?;
             times.push(started.elapsed().as_secs_f64() * 1e3);
             confusion.add(truth.as_raw(), &map.labels());
             if let Some(b) = &bar {

@@ -90,11 +90,14 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
         b
     };
     let loading = bar(0, "frames loaded");
-    let train_set = LabelledFrames::load(&args.data, args.stride, INPUT_WIDTH, INPUT_HEIGHT, &loading)?;
+    let train_set =
+        LabelledFrames::load(&args.data, args.stride, INPUT_WIDTH, INPUT_HEIGHT, &loading)?;
     let val_set = LabelledFrames::load(&args.val, 1, INPUT_WIDTH, INPUT_HEIGHT, &loading)?;
     loading.finish_and_clear();
     if train_set.classes != val_set.classes {
-        return Err(CloudError::Internal("training and held-out dumps have different class lists".into()));
+        return Err(CloudError::Internal(
+            "training and held-out dumps have different class lists".into(),
+        ));
     }
     let cfg = TrainConfig {
         iterations: args.iterations,
@@ -106,7 +109,14 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
     };
     let started = std::time::Instant::now();
     let training = bar(args.iterations as u64, "iterations");
-    let (vs, net, curve) = train(&train_set, &val_set, &cfg, &args.out, args.resume, &training)?;
+    let (vs, net, curve) = train(
+        &train_set,
+        &val_set,
+        &cfg,
+        &args.out,
+        args.resume,
+        &training,
+    )?;
     training.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let evaluation = evaluate(&net, &val_set, cfg.batch)?.report(&train_set.classes);
@@ -116,7 +126,12 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
     let bytes = std::fs::read(&weights)
         .map_err(|e| CloudError::Internal(format!("reading {}: {e}", weights.display())))?;
     let hash = sha256_hex(&bytes);
-    let model_id = format!("sctnet-w{}-{}c-{}", args.width, train_set.classes.len(), &hash[..8]);
+    let model_id = format!(
+        "sctnet-w{}-{}c-{}",
+        args.width,
+        train_set.classes.len(),
+        &hash[..8]
+    );
     let final_loss = curve.last().map_or(f64::NAN, |p| p.loss);
     let manifest = SegModelManifest {
         model_id: model_id.clone(),
@@ -164,5 +179,17 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
 }
 
 fn paths(p: &[PathBuf]) -> Vec<String> {
-    p.iter().map(|d| d.file_name().map_or_else(|| d.display().to_string(), |n| Path::new(n).display().to_string())).collect()
+    // The parent keeps sets apart (train/seq-000 vs val/seq-000).
+    p.iter()
+        .map(|d| {
+            let name = |q: Option<&Path>| {
+                q.and_then(Path::file_name)
+                    .map(|n| n.to_string_lossy().into_owned())
+            };
+            match (name(d.parent()), name(Some(d))) {
+                (Some(a), Some(b)) => format!("{a}/{b}"),
+                _ => d.display().to_string(),
+            }
+        })
+        .collect()
 }

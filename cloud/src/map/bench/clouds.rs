@@ -59,12 +59,18 @@ pub fn scans_from_dump(dir: &Path, frames: usize, stride: usize) -> CloudResult<
     let err = |e: semlink_rgbd::RgbdError| CloudError::Internal(e.to_string());
     let dump = TumDump::open(dir).map_err(err)?;
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
-        CloudError::Unsupported(format!("{}: no camera.txt / known intrinsics", dir.display()))
+        CloudError::Unsupported(format!(
+            "{}: no camera.txt / known intrinsics",
+            dir.display()
+        ))
     })?;
     let gt: Vec<StampedPose> = dump
         .groundtruth()
         .ok_or_else(|| {
-            CloudError::Unsupported(format!("{}: no groundtruth.txt for the poses", dir.display()))
+            CloudError::Unsupported(format!(
+                "{}: no groundtruth.txt for the poses",
+                dir.display()
+            ))
         })?
         .iter()
         .map(StampedPose::from)

@@ -112,7 +112,9 @@ pub struct BenchReport {
 fn default_octomap_bench() -> PathBuf {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/semlink/target")))
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/semlink/target"))
+        })
         .unwrap_or_else(|| PathBuf::from("target"));
     target.join("octomap/bench_insert")
 }
@@ -167,9 +169,8 @@ fn run_octomap(
                 String::from_utf8_lossy(&out.stderr).trim()
             )));
         }
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
-            CloudError::Internal(format!("{} printed no JSON: {e}", bin.display()))
-        })?;
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .map_err(|e| CloudError::Internal(format!("{} printed no JSON: {e}", bin.display())))?;
         let secs = |v: &serde_json::Value| v["seconds"].as_f64().unwrap_or(f64::MAX);
         if best.as_ref().is_none_or(|b| secs(&v) < secs(b)) {
             best = Some(v);
@@ -193,7 +194,11 @@ pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
             )));
         }
     }
-    if args.resolutions.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+    if args
+        .resolutions
+        .iter()
+        .any(|r| !(r.is_finite() && *r > 0.0))
+    {
         return Err(CloudError::Unsupported("--resolutions must be > 0".into()));
     }
     if !(args.max_range_m.is_finite() && args.max_range_m > 0.0) {
