@@ -84,7 +84,11 @@ fn liboctomap_reads_our_color_octree() {
         .map(|v| v.center)
         .collect();
     assert!(queries.len() >= 4, "too few labelled cells");
-    let free = map.leaves().find(|v| !v.occupied).expect("a free cell").center;
+    let free = map
+        .leaves()
+        .find(|v| !v.occupied)
+        .expect("a free cell")
+        .center;
     queries.push(free);
     queries.push(Point3::new(0.0, -5.0, -5.0));
     let mut cmd = Command::new(&tool);

@@ -13,17 +13,21 @@ fn seg_model() -> PathBuf {
     repo_root().join("models/seg")
 }
 
-fn map(dump: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
-    let res = Command::new(bin("semlink-cloud"))
+fn run_map(dump: &Path, out: &Path, model: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(bin("semlink-cloud"))
         .args(["map", "--json", "--dump"])
         .arg(dump)
         .arg("--out")
         .arg(out)
         .arg("--seg-model")
-        .arg(seg_model())
+        .arg(model)
         .args(extra)
         .output()
-        .expect("run semlink-cloud map");
+        .expect("run semlink-cloud map")
+}
+
+fn map(dump: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let res = run_map(dump, out, &seg_model(), extra);
     assert!(
         res.status.success(),
         "map failed: {}",
@@ -42,13 +46,27 @@ fn simulate(dir: &Path, frames: u32, seed: u64) {
         .arg(dir)
         .output()
         .expect("run semlink-sim");
-    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
 }
 
 fn assert_map_files(out: &Path) {
-    for f in ["map.ot", "map.ply", "map.png", "map.semlink", "trajectory.txt", "report.json"] {
+    for f in [
+        "map.ot",
+        "map.ply",
+        "map.png",
+        "map.semlink",
+        "trajectory.txt",
+        "report.json",
+    ] {
         let p = out.join(f);
-        assert!(p.is_file() && std::fs::metadata(&p).map_or(0, |m| m.len()) > 0, "{f}");
+        assert!(
+            p.is_file() && std::fs::metadata(&p).map_or(0, |m| m.len()) > 0,
+            "{f}"
+        );
     }
     let ply = std::fs::read(out.join("map.ply")).expect("ply");
     assert!(ply.starts_with(b"ply\n"), "PLY header");
@@ -73,7 +91,11 @@ fn octomap_reads(ot: &Path) -> Option<serde_json::Value> {
         return None;
     }
     let res = Command::new(check).arg(ot).output().expect("run check_ot");
-    assert!(res.status.success(), "check_ot: {}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        res.status.success(),
+        "check_ot: {}",
+        String::from_utf8_lossy(&res.stderr)
+    );
     Some(serde_json::from_slice(&res.stdout).expect("check_ot JSON"))
 }
 
@@ -89,19 +111,28 @@ fn simulated_sequence_is_segmented_and_mapped_against_ground_truth() {
     assert_eq!(r["frames"], 24);
     assert_eq!(r["mapped_frames"], 24);
     assert!(r["update_ms_median"].as_f64().expect("median") > 0.0);
-    assert!(r["update_ms_p95"].as_f64().expect("p95") >= r["update_ms_median"].as_f64().unwrap_or(0.0));
+    assert!(
+        r["update_ms_p95"].as_f64().expect("p95") >= r["update_ms_median"].as_f64().unwrap_or(0.0)
+    );
     let labels = &r["labels"];
     let miou = labels["segmentation"]["miou"].as_f64().expect("miou");
-    let acc = labels["map"]["voxel_class_accuracy"].as_f64().expect("map accuracy");
+    let acc = labels["map"]["voxel_class_accuracy"]
+        .as_f64()
+        .expect("map accuracy");
     let coverage = labels["map"]["coverage"].as_f64().expect("coverage");
-    eprintln!("sim seed 4242: mIoU {miou:.3}, voxel class accuracy {acc:.3}, coverage {coverage:.3}");
+    eprintln!(
+        "sim seed 4242: mIoU {miou:.3}, voxel class accuracy {acc:.3}, coverage {coverage:.3}"
+    );
     assert!(miou > 0.3, "segmentation mIoU {miou}");
     assert!(acc > 0.6, "voxel class accuracy {acc}");
     assert!(coverage > 0.5, "coverage {coverage}");
     if let Some(ot) = octomap_reads(&out.join("map.ot")) {
         assert_eq!(ot["tree_type"], "ColorOcTree");
         assert!((ot["resolution"].as_f64().unwrap_or(0.0) - 0.05).abs() < 1e-9);
-        assert_eq!(ot["occupied_leaves"], r["occupied_leaves"], "occupied leaves as ours");
+        assert_eq!(
+            ot["occupied_leaves"], r["occupied_leaves"],
+            "occupied leaves as ours"
+        );
     }
 }
 
@@ -109,7 +140,11 @@ fn simulated_sequence_is_segmented_and_mapped_against_ground_truth() {
 fn fixture_is_mapped_from_tracked_poses_and_the_map_resumes() {
     let work = tempfile::tempdir().expect("tempdir");
     let out = work.path().join("map");
-    let r = map(&fixture(), &out, &["--poses", "track", "--resolution-m", "0.1"]);
+    let r = map(
+        &fixture(),
+        &out,
+        &["--poses", "track", "--resolution-m", "0.1"],
+    );
     assert_map_files(&out);
     assert_eq!(r["mapped_frames"], 5);
     let traj = std::fs::read_to_string(out.join("trajectory.txt")).expect("trajectory");
@@ -125,10 +160,20 @@ fn fixture_is_mapped_from_tracked_poses_and_the_map_resumes() {
     let resumed = map(
         &fixture(),
         &again,
-        &["--poses", "track", "--resolution-m", "0.1", "--resume", saved],
+        &[
+            "--poses",
+            "track",
+            "--resolution-m",
+            "0.1",
+            "--resume",
+            saved,
+        ],
     );
     let after = resumed["occupied_leaves"].as_u64().expect("leaves");
-    assert!(after >= leaves * 9 / 10 && after <= leaves * 11 / 10, "{leaves} then {after}");
+    assert!(
+        after >= leaves * 9 / 10 && after <= leaves * 11 / 10,
+        "{leaves} then {after}"
+    );
 }
 
 #[test]
@@ -145,29 +190,21 @@ fn a_model_whose_weights_differ_from_its_manifest_is_refused() {
     let last = bytes.len() - 1;
     bytes[last] ^= 0x55;
     std::fs::write(&weights, bytes).expect("write");
-    let res = Command::new(bin("semlink-cloud"))
-        .args(["map", "--dump"])
-        .arg(fixture())
-        .arg("--out")
-        .arg(work.path().join("out"))
-        .arg("--seg-model")
-        .arg(&model)
-        .output()
-        .expect("run");
+    let res = run_map(&fixture(), &work.path().join("out"), &model, &[]);
     assert!(!res.status.success());
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(err.contains("do not match the manifest"), "{err}");
 
-    let res = Command::new(bin("semlink-cloud"))
-        .args(["map", "--dump"])
-        .arg(fixture())
-        .arg("--out")
-        .arg(work.path().join("out"))
-        .arg("--seg-model")
-        .arg(work.path().join("nowhere"))
-        .output()
-        .expect("run");
+    let res = run_map(
+        &fixture(),
+        &work.path().join("out"),
+        &work.path().join("nowhere"),
+        &[],
+    );
     assert!(!res.status.success());
     let err = String::from_utf8_lossy(&res.stderr);
-    assert!(err.contains("manifest.json") && err.contains("--seg-model"), "{err}");
+    assert!(
+        err.contains("manifest.json") && err.contains("--seg-model"),
+        "{err}"
+    );
 }

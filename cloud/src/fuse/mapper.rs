@@ -158,3 +158,93 @@ impl Mapper {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Translation3, UnitQuaternion};
+
+    fn wall_scan(stamp_ns: u64) -> CameraScan {
+        // A 1 m x 1 m patch 2 m in front of the camera, all class 1.
+        let mut points_in_camera = Vec::new();
+        let mut probs = Vec::new();
+        for i in 0..10 {
+            for j in 0..10 {
+                points_in_camera.push([-0.5 + i as f32 * 0.1, -0.5 + j as f32 * 0.1, 2.0]);
+                probs.extend([10u8, 245]);
+            }
+        }
+        CameraScan {
+            stamp_ns,
+            classes: 2,
+            points_in_camera,
+            probs,
+        }
+    }
+
+    fn mapper() -> Mapper {
+        let cfg = MapperConfig {
+            map: SemanticMapConfig::new(0.1, 2),
+            insert: InsertConfig::default(),
+            keep_scans: true,
+        };
+        Mapper::new(cfg).expect("mapper")
+    }
+
+    fn occupied_class(m: &Mapper, p: Point3<f64>) -> Option<u16> {
+        let v = m.tree().query(&p)?;
+        v.occupied.then_some(v.class.map(|c| c.0)).flatten()
+    }
+
+    #[test]
+    fn a_moved_keyframe_moves_its_frames_in_the_map() {
+        let mut m = mapper();
+        let identity = Isometry3::identity();
+        m.insert(
+            wall_scan(1),
+            FramePose {
+                world_from_camera: identity,
+                anchor: Some((0, identity)),
+            },
+        )
+        .expect("insert");
+        assert_eq!(occupied_class(&m, Point3::new(0.0, 0.0, 2.0)), Some(1));
+        assert_eq!(occupied_class(&m, Point3::new(1.0, 0.0, 2.0)), None);
+        // Loop closure: keyframe 0 is really 1 m to the right.
+        let moved =
+            Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), UnitQuaternion::identity());
+        let u = m
+            .keyframes_moved(&[StampedPose {
+                stamp_ns: 1,
+                world_from_camera: moved,
+            }])
+            .expect("rebuild");
+        assert_eq!(u.rebuilt_frames, 1);
+        assert_eq!(m.rebuilds(), 1);
+        assert_eq!(occupied_class(&m, Point3::new(1.0, 0.0, 2.0)), Some(1));
+        assert_eq!(occupied_class(&m, Point3::new(-0.45, 0.0, 2.0)), None);
+        // The same poses again change nothing.
+        let again = m
+            .keyframes_moved(&[StampedPose {
+                stamp_ns: 1,
+                world_from_camera: moved,
+            }])
+            .expect("no-op");
+        assert_eq!(again.rebuilt_frames, 0);
+    }
+
+    #[test]
+    fn ground_truth_poses_are_never_kept_for_rebuilds() {
+        let mut m = mapper();
+        m.insert(
+            wall_scan(1),
+            FramePose {
+                world_from_camera: Isometry3::identity(),
+                anchor: None,
+            },
+        )
+        .expect("insert");
+        assert_eq!(m.kept_bytes(), 0);
+        assert_eq!(m.frames_inserted(), 1);
+    }
+}

@@ -64,7 +64,7 @@ impl Origin {
             let c = coder.coord_from_key(key.0[i]);
             [
                 c + f64::from((res * 0.5) as f32),
-                c + f64::from((-1.0 * res * 0.5) as f32),
+                c + f64::from((-res * 0.5) as f32),
             ]
         });
         let rel = [0, 1, 2].map(|i| i32::from(key.0[i]) - grid.min[i]);
@@ -210,12 +210,17 @@ fn step_one(lane: &mut Lane) -> bool {
     let c01 = t0 < t1;
     let s0 = c01 & (t0 < t2);
     let s1 = !c01 & (t1 < t2);
-    let sel = [s0, s1, !(s0 | s1)];
-    for i in 0..3 {
-        lane.t[i] += if sel[i] { lane.dt[i] } else { 0.0 };
-        lane.key[i] += if sel[i] { lane.step[i] } else { 0 };
-        lane.idx += if sel[i] { lane.didx[i] } else { 0 };
-    }
+    // Exactly one axis steps.
+    let i = if s0 {
+        0
+    } else if s1 {
+        1
+    } else {
+        2
+    };
+    lane.t[i] += lane.dt[i];
+    lane.key[i] += lane.step[i];
+    lane.idx += lane.didx[i];
     lane.remaining -= 1;
     if lane.remaining == 0 && lane.idx == lane.end_idx {
         return false;
@@ -341,7 +346,14 @@ pub fn cast_rays(
         }
         return;
     }
-    cast_rays_dense(coder, origin, rays, seen, out);
+    if std::env::var_os("SL_PULP").is_some() {
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || cast_rays_dense(coder, origin, rays, seen, out),
+        );
+    } else {
+        cast_rays_dense(coder, origin, rays, seen, out);
+    }
 }
 
 #[inline(always)]

@@ -15,7 +15,8 @@ use semlink_rgbd::RgbdFrame;
 use super::localize::LocalizerEvent;
 use crate::fuse::{CameraScan, FramePose, MapUpdate, Mapper};
 use crate::localize::camera::Camera;
-use crate::localize::icp::{UndistortGrid, STEP};
+use crate::localize::icp::UndistortGrid;
+use crate::localize::tracker::TrackOutput;
 use crate::localize::trajectory::StampedPose;
 use crate::{CloudError, CloudResult};
 
@@ -170,13 +171,14 @@ pub fn spawn_mapping(
                         world_from_camera: p.world_from_camera,
                         anchor: None,
                     }),
-                    PoseSource::Localizer(events) => next_pose(
-                        events,
-                        seg.stamp_ns,
-                        &mut mapper,
-                        &mut trajectory,
-                        &mut loops_closed,
-                    )?,
+                    PoseSource::Localizer(events) => {
+                        let mut state = LocalizerState {
+                            mapper: &mut mapper,
+                            trajectory: &mut trajectory,
+                            loops_closed: &mut loops_closed,
+                        };
+                        next_pose(events, seg.stamp_ns, &mut state)?
+                    }
                 };
                 let (update, update_ms) = match pose {
                     Some(p) => {
@@ -197,7 +199,12 @@ pub fn spawn_mapping(
                 });
             }
             if let PoseSource::Localizer(events) = &poses {
-                drain(events, &mut mapper, &mut trajectory, &mut loops_closed)?;
+                let mut state = LocalizerState {
+                    mapper: &mut mapper,
+                    trajectory: &mut trajectory,
+                    loops_closed: &mut loops_closed,
+                };
+                drain(events, &mut state)?;
             }
             Ok(MappingResult {
                 mapper,
@@ -208,70 +215,64 @@ pub fn spawn_mapping(
         })
 }
 
+/// What the mapper keeps of the localizer's events besides poses.
+struct LocalizerState<'a> {
+    mapper: &'a mut Mapper,
+    trajectory: &'a mut Option<Vec<StampedPose>>,
+    loops_closed: &'a mut usize,
+}
+
+impl LocalizerState<'_> {
+    /// Applies a keyframe move or the end; hands a pose back.
+    fn apply(&mut self, ev: LocalizerEvent) -> CloudResult<Option<TrackOutput>> {
+        match ev {
+            LocalizerEvent::Pose(p) => return Ok(Some(p)),
+            LocalizerEvent::KeyframesMoved(kf) => {
+                self.mapper.keyframes_moved(&kf)?;
+            }
+            LocalizerEvent::Finished {
+                trajectory,
+                loops_closed,
+                ..
+            } => {
+                *self.trajectory = Some(trajectory);
+                *self.loops_closed = loops_closed;
+            }
+        }
+        Ok(None)
+    }
+}
+
 /// Reads localizer events up to this frame's pose, applying keyframe moves on the way.
 fn next_pose(
     events: &Receiver<LocalizerEvent>,
     stamp_ns: u64,
-    mapper: &mut Mapper,
-    trajectory: &mut Option<Vec<StampedPose>>,
-    loops_closed: &mut usize,
+    state: &mut LocalizerState,
 ) -> CloudResult<Option<FramePose>> {
     loop {
         let ev = events
             .recv()
             .map_err(|_| CloudError::Internal("the localization thread ended early".into()))?;
-        match ev {
-            LocalizerEvent::Pose(p) if p.stamp_ns == stamp_ns => {
-                tracing::debug!(track_ms = p.ms, "pose");
+        let finished = matches!(ev, LocalizerEvent::Finished { .. });
+        match state.apply(ev)? {
+            Some(p) if p.stamp_ns == stamp_ns => {
                 return Ok(p.world_from_camera.map(|w| FramePose {
                     world_from_camera: w,
                     anchor: p.anchor,
-                }))
+                }));
             }
-            // A frame the segmenter never saw (it cannot happen with one feeder; skip it).
-            LocalizerEvent::Pose(_) => {}
-            LocalizerEvent::KeyframesMoved(kf) => {
-                mapper.keyframes_moved(&kf)?;
-            }
-            LocalizerEvent::Finished {
-                trajectory: t,
-                loops_closed: n,
-                ..
-            } => {
-                *trajectory = Some(t);
-                *loops_closed = n;
-                return Ok(None);
-            }
+            // A frame left out of segmentation (segmentation was behind): not mapped.
+            Some(_) => {}
+            None if finished => return Ok(None),
+            None => {}
         }
     }
 }
 
-fn drain(
-    events: &Receiver<LocalizerEvent>,
-    mapper: &mut Mapper,
-    trajectory: &mut Option<Vec<StampedPose>>,
-    loops_closed: &mut usize,
-) -> CloudResult<()> {
+/// The events after the last scan: keyframe moves and the final trajectory.
+fn drain(events: &Receiver<LocalizerEvent>, state: &mut LocalizerState) -> CloudResult<()> {
     for ev in events.iter() {
-        match ev {
-            LocalizerEvent::KeyframesMoved(kf) => {
-                mapper.keyframes_moved(&kf)?;
-            }
-            LocalizerEvent::Finished {
-                trajectory: t,
-                loops_closed: n,
-                ..
-            } => {
-                *trajectory = Some(t);
-                *loops_closed = n;
-            }
-            LocalizerEvent::Pose(_) => {}
-        }
+        state.apply(ev)?;
     }
     Ok(())
-}
-
-/// The grid the mapper samples (every `STEP`-th pixel).
-pub fn grid_size(width: u32, height: u32) -> (u32, u32) {
-    (width / STEP, height / STEP)
 }

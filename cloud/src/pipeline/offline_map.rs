@@ -13,7 +13,9 @@ use semlink_rgbd::tum::TumDump;
 
 use super::localize::{spawn, LocalizerInput};
 use super::mapping::{spawn_mapping, spawn_segmentation, MappingResult, PoseSource, SegmentInput};
-use super::replay::{frame_bar, percentile, spawn_paced_decoder, ColourPath, Pace, Speed, TrackCodec};
+use super::replay::{
+    frame_bar, percentile, spawn_paced_decoder, ColourPath, Pace, Speed, TrackCodec,
+};
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::trajectory::{write_tum, StampedPose};
@@ -116,7 +118,9 @@ pub struct MapReport {
 
 pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     if !(0.01..=100.0).contains(&args.speed) {
-        return Err(CloudError::Internal("--speed must be within 0.01..100".into()));
+        return Err(CloudError::Internal(
+            "--speed must be within 0.01..100".into(),
+        ));
     }
     if !(0.005..=1.0).contains(&args.resolution_m) {
         return Err(CloudError::Internal(

@@ -96,7 +96,8 @@ pub fn spawn_paced_decoder(
             for i in 0..n.min(dump.len()) {
                 if pace == Pace::Recorded {
                     let since_first = stamps.get(i).map_or(0, |s| s.0.saturating_sub(first));
-                    let due = std::time::Duration::from_secs_f64(since_first as f64 * 1e-9 / speed.0);
+                    let due =
+                        std::time::Duration::from_secs_f64(since_first as f64 * 1e-9 / speed.0);
                     if let Some(wait) = due.checked_sub(started.elapsed()) {
                         std::thread::sleep(wait);
                     }

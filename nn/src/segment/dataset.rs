@@ -50,25 +50,37 @@ impl LabelledFrames {
             let list = ClassList::read(&dir.join(CLASSES_FILE))?;
             match &classes {
                 Some(c) if *c != list => {
-                    return Err(NnError::invalid(dir, "its classes.txt differs from the first dump's"))
+                    return Err(NnError::invalid(
+                        dir,
+                        "its classes.txt differs from the first dump's",
+                    ))
                 }
                 _ => classes = Some(list),
             }
             let dump = TumDump::open(dir).map_err(|e| NnError::Data(e.to_string()))?;
-            let scale = dump.intrinsics().map(|k| k.depth_scale as f32).unwrap_or(5000.0);
+            let scale = dump
+                .intrinsics()
+                .map(|k| k.depth_scale as f32)
+                .unwrap_or(5000.0);
             let label_files = label_index(dir)?;
-            progress.set_length(progress.length().unwrap_or(0) + dump.len().div_ceil(stride) as u64);
+            progress
+                .set_length(progress.length().unwrap_or(0) + dump.len().div_ceil(stride) as u64);
             for i in (0..dump.len()).step_by(stride.max(1)) {
                 let frame = dump.load(i).map_err(|e| NnError::Data(e.to_string()))?;
                 let file = label_files.get(&frame.rgb_stamp_ns).ok_or_else(|| {
-                    NnError::invalid(dir, format!("no label for rgb stamp {} ns", frame.rgb_stamp_ns))
+                    NnError::invalid(
+                        dir,
+                        format!("no label for rgb stamp {} ns", frame.rgb_stamp_ns),
+                    )
                 })?;
                 let label = load_label(&dir.join(file), frame.width(), frame.height())?;
-                let rgb_small = image::imageops::resize(&frame.rgb, width, height, FilterType::Triangle);
+                let rgb_small =
+                    image::imageops::resize(&frame.rgb, width, height, FilterType::Triangle);
                 // Nearest for depth and labels: no blending across edges or with holes.
                 let depth_small =
                     image::imageops::resize(&frame.depth, width, height, FilterType::Nearest);
-                let label_small = image::imageops::resize(&label, width, height, FilterType::Nearest);
+                let label_small =
+                    image::imageops::resize(&label, width, height, FilterType::Nearest);
                 rgb.push(rgb_u8_tensor(&rgb_small));
                 depth.push(depth_tensor(&depth_small, scale).to_kind(Kind::Half));
                 labels.push(

@@ -45,7 +45,10 @@ impl SegModelManifest {
             ));
         }
         if !is_plain_name(&m.weights_file) {
-            return Err(NnError::invalid(&path, "weights_file must be a plain file name"));
+            return Err(NnError::invalid(
+                &path,
+                "weights_file must be a plain file name",
+            ));
         }
         if m.classes.len() != m.config.num_classes as usize {
             return Err(NnError::invalid(
@@ -58,7 +61,10 @@ impl SegModelManifest {
             ));
         }
         if !(32..=4096).contains(&m.input_width) || !(32..=4096).contains(&m.input_height) {
-            return Err(NnError::invalid(&path, "input size must be within 32..=4096"));
+            return Err(NnError::invalid(
+                &path,
+                "input size must be within 32..=4096",
+            ));
         }
         Ok(m)
     }

@@ -44,8 +44,12 @@ impl ConfusionMatrix {
         (0..self.classes)
             .map(|c| {
                 let tp = self.counts[c * self.classes + c];
-                let truth: u64 = (0..self.classes).map(|p| self.counts[c * self.classes + p]).sum();
-                let pred: u64 = (0..self.classes).map(|t| self.counts[t * self.classes + c]).sum();
+                let truth: u64 = (0..self.classes)
+                    .map(|p| self.counts[c * self.classes + p])
+                    .sum();
+                let pred: u64 = (0..self.classes)
+                    .map(|t| self.counts[t * self.classes + c])
+                    .sum();
                 let union = truth + pred - tp;
                 (truth > 0).then(|| tp as f64 / union as f64)
             })

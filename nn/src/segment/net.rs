@@ -22,7 +22,14 @@ pub struct SctNetConfig {
     pub width: i64,
 }
 
-fn conv_bn(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, groups: i64) -> nn::SequentialT {
+fn conv_bn(
+    p: nn::Path,
+    c_in: i64,
+    c_out: i64,
+    k: i64,
+    stride: i64,
+    groups: i64,
+) -> nn::SequentialT {
     let conv = nn::ConvConfig {
         stride,
         padding: k / 2,
@@ -161,11 +168,14 @@ impl ModuleT for SctNet {
             .context
             .forward_t(&x32.adaptive_avg_pool2d([1, 1]), train);
         let c32 = &x32 + global;
-        let f16 = self.fuse16.forward_t(&(upsample_to(&c32, &x16) + &x16), train);
+        let f16 = self
+            .fuse16
+            .forward_t(&(upsample_to(&c32, &x16) + &x16), train);
         let f8 = self.fuse8.forward_t(&(upsample_to(&f16, &x8) + &x8), train);
-        let f4 = self
-            .fuse4
-            .forward_t(&(upsample_to(&f8, &x4) + self.detail4.forward_t(&x4, train)), train);
+        let f4 = self.fuse4.forward_t(
+            &(upsample_to(&f8, &x4) + self.detail4.forward_t(&x4, train)),
+            train,
+        );
         f4.apply(&self.classifier)
     }
 }

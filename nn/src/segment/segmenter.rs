@@ -132,7 +132,10 @@ impl TorchScriptSegmenter {
         match out {
             IValue::Tensor(t) => Ok(t),
             IValue::Tuple(v) | IValue::GenericList(v) if !v.is_empty() => {
-                let first = v.into_iter().next().ok_or_else(|| self.bad_output("empty"))?;
+                let first = v
+                    .into_iter()
+                    .next()
+                    .ok_or_else(|| self.bad_output("empty"))?;
                 self.logits(first)
             }
             IValue::TensorList(v) if !v.is_empty() => {
@@ -219,8 +222,8 @@ mod tests {
         vs.freeze();
         let example = Tensor::randn([1, 4, 96, 128], tch::kind::FLOAT_CPU);
         let mut closure = |x: &[Tensor]| vec![net.forward_t(&x[0], false)];
-        let traced =
-            CModule::create_by_tracing("SctNet", "forward", &[example], &mut closure).expect("trace");
+        let traced = CModule::create_by_tracing("SctNet", "forward", &[example], &mut closure)
+            .expect("trace");
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("sctnet.pt");
         traced.save(&path).expect("save");
@@ -228,11 +231,19 @@ mod tests {
         let seg = TorchScriptSegmenter::load(&path, classes(5), true, 128, 96).expect("load");
         let rgb = RgbImage::from_fn(160, 120, |x, y| image::Rgb([x as u8, y as u8, 90]));
         let depth = DepthImage::from_fn(160, 120, |x, _| image::Luma([4000 + x as u16 * 10]));
-        let got = seg.segment(&rgb, Some((&depth, 5000.0)), 40, 30).expect("segment");
-        let x = frame_input(&rgb, Some((&depth, 5000.0)), InputLayout::RgbdNormalized, 128, 96)
-            .expect("input");
-        let want = LabelMap::from_logits(&tch::no_grad(|| net.forward_t(&x, false)), 40, 30)
-            .expect("map");
+        let got = seg
+            .segment(&rgb, Some((&depth, 5000.0)), 40, 30)
+            .expect("segment");
+        let x = frame_input(
+            &rgb,
+            Some((&depth, 5000.0)),
+            InputLayout::RgbdNormalized,
+            128,
+            96,
+        )
+        .expect("input");
+        let want =
+            LabelMap::from_logits(&tch::no_grad(|| net.forward_t(&x, false)), 40, 30).expect("map");
         assert_eq!(got.classes(), 5);
         for y in 0..30 {
             for x in 0..40 {
@@ -244,6 +255,13 @@ mod tests {
         // A class list that does not fit the module's output is refused, not mislabelled.
         let wrong = TorchScriptSegmenter::load(&path, classes(3), true, 128, 96).expect("load");
         assert!(wrong.segment(&rgb, Some((&depth, 5000.0)), 40, 30).is_err());
-        assert!(TorchScriptSegmenter::load(&dir.path().join("missing.pt"), classes(5), true, 128, 96).is_err());
+        assert!(TorchScriptSegmenter::load(
+            &dir.path().join("missing.pt"),
+            classes(5),
+            true,
+            128,
+            96
+        )
+        .is_err());
     }
 }

@@ -87,7 +87,9 @@ pub fn train(
         start = state.iteration;
         tracing::info!(iteration = start, "resumed from {}", out.display());
     }
-    let mut opt = tch::nn::Adam::default().wd(1e-4).build(&vs, cfg.learning_rate)?;
+    let mut opt = tch::nn::Adam::default()
+        .wd(1e-4)
+        .build(&vs, cfg.learning_rate)?;
     let weights = class_weights(&train_set.class_frequencies());
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed.wrapping_add(start as u64));
     let mut curve = Vec::new();
@@ -96,12 +98,21 @@ pub fn train(
     progress.set_position(start as u64);
     let mut running = None::<f64>;
     for it in start..cfg.iterations {
-        let lr = cfg.learning_rate * 0.5 * (1.0 + (std::f64::consts::PI * it as f64 / cfg.iterations as f64).cos());
+        let lr = cfg.learning_rate
+            * 0.5
+            * (1.0 + (std::f64::consts::PI * it as f64 / cfg.iterations as f64).cos());
         opt.set_lr(lr);
         let (x, y) = batch(train_set, cfg, &mut rng);
         let logits = net.forward_t(&x, true);
-        let logits = logits.upsample_bilinear2d([cfg.crop_height, cfg.crop_width], false, None, None);
-        let loss = logits.cross_entropy_loss(&y, Some(&weights), tch::Reduction::Mean, IGNORE_LABEL as i64, 0.0);
+        let logits =
+            logits.upsample_bilinear2d([cfg.crop_height, cfg.crop_width], false, None, None);
+        let loss = logits.cross_entropy_loss(
+            &y,
+            Some(&weights),
+            tch::Reduction::Mean,
+            IGNORE_LABEL as i64,
+            0.0,
+        );
         opt.backward_step(&loss);
         let l = loss.double_value(&[]);
         let avg = running.map_or(l, |r| 0.95 * r + 0.05 * l);
@@ -111,13 +122,24 @@ pub fn train(
         let done = it + 1;
         if done % cfg.eval_every == 0 || done == cfg.iterations {
             let miou = evaluate(&net, val_set, cfg.batch)?.mean_iou();
-            let point = CurvePoint { iteration: done, loss: avg, val_miou: Some(miou) };
+            let point = CurvePoint {
+                iteration: done,
+                loss: avg,
+                val_miou: Some(miou),
+            };
             writeln!(csv, "{},{:.5},{:.5}", done, avg, miou).map_err(|e| NnError::io(out, e))?;
-            progress.println(format!("iteration {done}: loss {avg:.3}, held-out mIoU {:.1} %", miou * 100.0));
+            progress.println(format!(
+                "iteration {done}: loss {avg:.3}, held-out mIoU {:.1} %",
+                miou * 100.0
+            ));
             curve.push(point);
             save_checkpoint(&vs, out, done, cfg)?;
         } else if done % 20 == 0 {
-            curve.push(CurvePoint { iteration: done, loss: avg, val_miou: None });
+            curve.push(CurvePoint {
+                iteration: done,
+                loss: avg,
+                val_miou: None,
+            });
             writeln!(csv, "{},{:.5},", done, avg).map_err(|e| NnError::io(out, e))?;
         }
     }
@@ -169,7 +191,8 @@ fn batch(set: &LabelledFrames, cfg: &TrainConfig, rng: &mut impl Rng) -> (Tensor
         let brightness = rng.random_range(0.7..1.3);
         let contrast = rng.random_range(0.8..1.2);
         let mean = rgb.mean(Kind::Float);
-        rgb = ((&rgb - &mean) * contrast + &mean) * brightness
+        rgb = ((&rgb - &mean) * contrast + &mean)
+            * brightness
             * Tensor::from_slice(&gain).view([3, 1, 1]);
         rgb = (&rgb + Tensor::randn_like(&rgb) * 0.01).clamp(0.0, 1.0);
         if rng.random_bool(0.5) {
@@ -191,15 +214,24 @@ fn class_weights(freq: &[f64]) -> Tensor {
     Tensor::from_slice(&w)
 }
 
-fn save_checkpoint(vs: &tch::nn::VarStore, out: &Path, iteration: usize, cfg: &TrainConfig) -> NnResult<()> {
+fn save_checkpoint(
+    vs: &tch::nn::VarStore,
+    out: &Path,
+    iteration: usize,
+    cfg: &TrainConfig,
+) -> NnResult<()> {
     // Written beside and renamed, so an interrupted save leaves the previous checkpoint.
     let tmp = out.join("checkpoint.tmp.safetensors");
     vs.save(&tmp).map_err(|e| NnError::torch(&tmp, e))?;
     let dst = out.join(CHECKPOINT_WEIGHTS);
     std::fs::rename(&tmp, &dst).map_err(|e| NnError::io(&dst, e))?;
-    let state = Checkpoint { iteration, config: cfg.clone() };
+    let state = Checkpoint {
+        iteration,
+        config: cfg.clone(),
+    };
     let path = out.join(CHECKPOINT_STATE);
-    let text = serde_json::to_string_pretty(&state).map_err(|e| NnError::invalid(&path, e.to_string()))?;
+    let text =
+        serde_json::to_string_pretty(&state).map_err(|e| NnError::invalid(&path, e.to_string()))?;
     std::fs::write(&path, text).map_err(|e| NnError::io(&path, e))
 }
 
@@ -230,8 +262,20 @@ fn plot_curves(out: &Path, curve: &[CurvePoint]) -> NnResult<()> {
         .iter()
         .filter_map(|p| p.val_miou.map(|m| (p.iteration as f64, m * 100.0)))
         .collect();
-    line_plot(&out.join("loss.png"), "segmentation training loss", "iteration", "cross-entropy", &[Series::new("train (EMA)", loss)])?;
-    line_plot(&out.join("miou.png"), "held-out mIoU", "iteration", "mIoU (%)", &[Series::new("held-out", miou)])
+    line_plot(
+        &out.join("loss.png"),
+        "segmentation training loss",
+        "iteration",
+        "cross-entropy",
+        &[Series::new("train (EMA)", loss)],
+    )?;
+    line_plot(
+        &out.join("miou.png"),
+        "held-out mIoU",
+        "iteration",
+        "mIoU (%)",
+        &[Series::new("held-out", miou)],
+    )
 }
 
 #[cfg(test)]
@@ -262,11 +306,20 @@ mod tests {
         let classes = ClassList::new(
             ["near", "far"]
                 .iter()
-                .map(|n| SemanticClass { name: n.to_string(), color: [0, 0, 0] })
+                .map(|n| SemanticClass {
+                    name: n.to_string(),
+                    color: [0, 0, 0],
+                })
                 .collect(),
         )
         .expect("classes");
-        LabelledFrames { rgb, depth, labels, classes, sources: Vec::new() }
+        LabelledFrames {
+            rgb,
+            depth,
+            labels,
+            classes,
+            sources: Vec::new(),
+        }
     }
 
     #[test]
@@ -290,11 +343,20 @@ mod tests {
         // The curve's loss is a running average, so it lags the model.
         assert!(last < first, "loss {first} -> {last}");
         assert!(evaluate(&net, &set, 2).expect("eval").mean_iou() > 0.9);
-        for f in ["curves.csv", "loss.png", "miou.png", "checkpoint.safetensors", "checkpoint.json"] {
+        for f in [
+            "curves.csv",
+            "loss.png",
+            "miou.png",
+            "checkpoint.safetensors",
+            "checkpoint.json",
+        ] {
             assert!(dir.path().join(f).exists(), "{f}");
         }
         // Resuming from the checkpoint at 30 with a longer schedule runs only the rest.
-        let longer = TrainConfig { iterations: 40, ..cfg };
+        let longer = TrainConfig {
+            iterations: 40,
+            ..cfg
+        };
         let (_, _, more) = train(&set, &set, &longer, dir.path(), true, &bar).expect("resume");
         assert_eq!(more.first().map(|p| p.iteration), Some(40));
     }
