@@ -21,6 +21,8 @@ fn run_map(dump: &Path, out: &Path, model: &Path, extra: &[&str]) -> std::proces
         .arg(out)
         .arg("--seg-model")
         .arg(model)
+        // Every frame, whatever the machine's speed (recorded pace may leave frames out).
+        .args(["--pace", "fast"])
         .args(extra)
         .output()
         .expect("run semlink-cloud map")

@@ -2,15 +2,17 @@
 //! and scan insertion (keys, ray casting, log-odds occupancy, pruning) with a
 //! class distribution per occupied leaf, fused by Bayes' rule.
 //!
-//! - [`key`]: `VoxelKey`, coordinates ↔ keys; [`ray`]: `computeRayKeys`.
-//! - [`octree`]: `Octree<P: Payload>`, an arena octree; [`occupancy`]: log-odds.
+//! - [`key`]: `VoxelKey`, coordinates ↔ keys; [`ray`]: `computeRayKeys`, and
+//!   [`raycast`], the same for many rays at once, four per step.
+//! - [`octree`]: `Octree<P: Payload>`, an arena octree; [`octree_update`]: its
+//!   batched, sorted updates and pruning; [`occupancy`]: log-odds.
 //! - [`update`] + [`keyset`]: phase one of insertion (which cells a scan
 //!   updates); [`insert`]: `OccupancyOctree::insert_point_cloud`.
 //! - [`semantic`]: class distributions and their fusion; [`semantic_map`]:
 //!   `SemanticOctree::insert_scan`; [`palette`]: class colours.
 //! - Output: [`io_ot`] (OctoMap `.ot`), [`io_ply`], [`render`] (top-down PNG),
 //!   [`persist`] (save / load).
-//! - [`bench`]: `semlink-cloud bench-octree`, against liboctomap.
+//! - [`mod@bench`]: `semlink-cloud bench-octree`, against liboctomap.
 
 pub mod bench;
 pub mod insert;
@@ -20,6 +22,7 @@ pub mod key;
 pub mod keyset;
 pub mod occupancy;
 pub mod octree;
+pub mod octree_update;
 pub mod palette;
 pub mod persist;
 pub mod ray;

@@ -2,7 +2,7 @@
 //! (OctoMap's `computeRayKeys`) with the same arithmetic, restructured for
 //! throughput. A DDA step is a short chain of dependent operations (pick the
 //! smallest crossing, advance it, compare); one ray at a time leaves the CPU
-//! waiting on that chain and on mispredicted branches, so [`LANES`] rays are
+//! waiting on that chain and on mispredicted branches, so `LANES` (4) rays are
 //! walked in lock step, each step branch-free (the compiler turns it into
 //! packed SSE2): the axis is chosen by masks, and the "reached the end cell"
 //! test becomes a step count (a ray can only be in its end cell after
@@ -327,7 +327,8 @@ impl Iterator for Pending<'_, '_> {
 /// Casts a ray from `origin` to each of `rays` and inserts the cells OctoMap
 /// would return for them into `seen`; cells new to `seen` are pushed to `out`.
 /// Pre-seed `seen` with cells that must not be listed (the occupied ones).
-/// Every ray end must lie in `seen`'s box (grown by one cell, see [`Sink::visit`]).
+/// Every ray end must lie in `seen`'s box, grown by one cell (a ray never
+/// leaves that, see `Sink::visit`).
 pub fn cast_rays(
     coder: &KeyCoder,
     origin: [f32; 3],
@@ -346,14 +347,7 @@ pub fn cast_rays(
         }
         return;
     }
-    if std::env::var_os("SL_PULP").is_some() {
-        pulp::Arch::new().dispatch(
-            #[inline(always)]
-            || cast_rays_dense(coder, origin, rays, seen, out),
-        );
-    } else {
-        cast_rays_dense(coder, origin, rays, seen, out);
-    }
+    cast_rays_dense(coder, origin, rays, seen, out);
 }
 
 #[inline(always)]

@@ -113,7 +113,9 @@ pub fn compute_update(
         0 => rayon::current_num_threads(),
         n => n,
     }
-    .clamp(1, scratch.rays.len().max(1));
+    .clamp(1, scratch.rays.len().max(1))
+    // Each share has a bitset of the box: at most 128 MiB of them.
+    .min(((1u64 << 30) / bbox.cells().max(1)).max(1) as usize);
     scratch.seen.resize_with(shares, KeyBits::default);
     scratch.lists.resize_with(shares, Vec::new);
     // Pass 2: occupied cells, into share 0's set (so that rays skip them).

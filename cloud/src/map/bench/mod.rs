@@ -47,7 +47,8 @@ pub struct BenchOctreeArgs {
     /// Time ours only.
     #[arg(long)]
     pub skip_octomap: bool,
-    /// Runs per configuration; the fastest counts.
+    /// Rounds of runs (ours 1 thread, all threads, no free space, OctoMap,
+    /// interleaved); the fastest of each counts.
     #[arg(long, default_value_t = 1)]
     pub repeat: usize,
     /// One JSON object on stdout instead of the table.
@@ -119,64 +120,47 @@ fn default_octomap_bench() -> PathBuf {
     target.join("octomap/bench_insert")
 }
 
-/// Our insertion over all scans; the fastest of `repeat` runs, its stats and map.
+/// Our insertion over all scans: seconds, stats and the map.
 fn run_ours(
     scans: &[Scan],
     res: f64,
     cfg: &InsertConfig,
-    repeat: usize,
 ) -> CloudResult<(f64, InsertStats, OccupancyOctree)> {
-    let mut best: Option<(f64, InsertStats, OccupancyOctree)> = None;
-    for _ in 0..repeat.max(1) {
-        let mut map = OccupancyOctree::new(res, OccupancyParams::default())?;
-        let mut stats = InsertStats::default();
-        let t = Instant::now();
-        for s in scans {
-            stats.add(&map.insert_point_cloud(s.origin, &s.points, cfg)?);
-        }
-        let secs = t.elapsed().as_secs_f64();
-        if best.as_ref().is_none_or(|b| secs < b.0) {
-            best = Some((secs, stats, map));
-        }
+    let mut map = OccupancyOctree::new(res, OccupancyParams::default())?;
+    let mut stats = InsertStats::default();
+    let t = Instant::now();
+    for s in scans {
+        stats.add(&map.insert_point_cloud(s.origin, &s.points, cfg)?);
     }
-    best.ok_or_else(|| CloudError::Internal("no run".into()))
+    Ok((t.elapsed().as_secs_f64(), stats, map))
 }
 
-/// `bench_insert` on the cloud file; the fastest of `repeat` runs' JSON.
+/// `bench_insert` on the cloud file (writing its tree to `ot`); its JSON.
 fn run_octomap(
     bin: &Path,
     clouds: &Path,
     res: f64,
     max_range_m: f64,
     ot: &Path,
-    repeat: usize,
 ) -> CloudResult<serde_json::Value> {
-    let mut best: Option<serde_json::Value> = None;
-    for _ in 0..repeat.max(1) {
-        let out = std::process::Command::new(bin)
-            .arg(clouds)
-            .arg(res.to_string())
-            .arg(max_range_m.to_string())
-            .arg("--write-ot")
-            .arg(ot)
-            .env("OMP_NUM_THREADS", "1")
-            .output()
-            .map_err(|e| CloudError::Internal(format!("running {}: {e}", bin.display())))?;
-        if !out.status.success() {
-            return Err(CloudError::Internal(format!(
-                "{} failed: {}",
-                bin.display(),
-                String::from_utf8_lossy(&out.stderr).trim()
-            )));
-        }
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-            .map_err(|e| CloudError::Internal(format!("{} printed no JSON: {e}", bin.display())))?;
-        let secs = |v: &serde_json::Value| v["seconds"].as_f64().unwrap_or(f64::MAX);
-        if best.as_ref().is_none_or(|b| secs(&v) < secs(b)) {
-            best = Some(v);
-        }
+    let out = std::process::Command::new(bin)
+        .arg(clouds)
+        .arg(res.to_string())
+        .arg(max_range_m.to_string())
+        .arg("--write-ot")
+        .arg(ot)
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .map_err(|e| CloudError::Internal(format!("running {}: {e}", bin.display())))?;
+    if !out.status.success() {
+        return Err(CloudError::Internal(format!(
+            "{} failed: {}",
+            bin.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
     }
-    best.ok_or_else(|| CloudError::Internal("no run".into()))
+    serde_json::from_slice(&out.stdout)
+        .map_err(|e| CloudError::Internal(format!("{} printed no JSON: {e}", bin.display())))
 }
 
 pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
@@ -224,7 +208,9 @@ pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
         }
         let progress = !args.json && std::io::IsTerminal::is_terminal(&std::io::stderr());
         let bar = progress.then(|| {
-            let b = indicatif::ProgressBar::new(args.resolutions.len() as u64 * 4);
+            let b = indicatif::ProgressBar::new(
+                (args.resolutions.len() * 4 * args.repeat.max(1)) as u64,
+            );
             b.set_style(
                 indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs {msg}")
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -245,21 +231,46 @@ pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
                 max_range_m: Some(args.max_range_m),
                 threads: 1,
             };
-            let (s1, stats, map) = run_ours(&scans, res, &one, args.repeat)?;
-            step(format!("{res} m: ours, 1 thread"));
             let all = InsertConfig { threads: 0, ..one };
-            let (s_all, _, _) = run_ours(&scans, res, &all, args.repeat)?;
-            step(format!("{res} m: ours, all threads"));
             let nofree = InsertConfig {
                 free_space: false,
                 ..one
             };
-            let (s_nofree, _, _) = run_ours(&scans, res, &nofree, args.repeat)?;
-            step(format!("{res} m: ours, no free space"));
-            let octo = match &bin {
-                Some(b) => {
-                    let ot = work.join(format!("octomap-{res}.ot"));
-                    let v = run_octomap(b, &clouds, res, args.max_range_m, &ot, args.repeat)?;
+            let ot = work.join(format!("octomap-{res}.ot"));
+            // Rounds of all four runs, so that a load change on this machine
+            // hits both sides alike; the fastest of each counts.
+            let mut best: Option<[f64; 3]> = None;
+            let mut ours_run = None;
+            let mut octo_best: Option<serde_json::Value> = None;
+            for _ in 0..args.repeat.max(1) {
+                let (s1, stats, map) = run_ours(&scans, res, &one)?;
+                step(format!("{res} m: ours, 1 thread"));
+                let (s_all, _, _) = run_ours(&scans, res, &all)?;
+                step(format!("{res} m: ours, all threads"));
+                let (s_nofree, _, _) = run_ours(&scans, res, &nofree)?;
+                step(format!("{res} m: ours, no free space"));
+                let b = best.get_or_insert([f64::MAX; 3]);
+                if s1 < b[0] {
+                    ours_run = Some((stats, map));
+                }
+                for (slot, secs) in b.iter_mut().zip([s1, s_all, s_nofree]) {
+                    *slot = slot.min(secs);
+                }
+                if let Some(bin) = &bin {
+                    let v = run_octomap(bin, &clouds, res, args.max_range_m, &ot)?;
+                    let secs = |v: &serde_json::Value| v["seconds"].as_f64().unwrap_or(f64::MAX);
+                    if octo_best.as_ref().is_none_or(|o| secs(&v) < secs(o)) {
+                        octo_best = Some(v);
+                    }
+                }
+                step(format!("{res} m: octomap"));
+            }
+            let [s1, s_all, s_nofree] = best.unwrap_or([f64::NAN; 3]);
+            let (stats, map) =
+                ours_run.ok_or_else(|| CloudError::Internal("no run of ours".into()))?;
+            let octo = match octo_best {
+                Some(v) => {
+                    // Every round builds the same tree: compare the last file.
                     let theirs = std::fs::read(&ot)
                         .map_err(|e| CloudError::Internal(format!("{}: {e}", ot.display())))?;
                     let mut ours = Vec::new();
@@ -270,7 +281,6 @@ pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
                 }
                 None => None,
             };
-            step(format!("{res} m: octomap"));
             let field = |k: &str| {
                 octo.as_ref()
                     .and_then(|(v, _)| v[k].as_u64())
