@@ -3,7 +3,9 @@
 //! - [`pb`]: the generated protobuf messages and the `Uplink` gRPC service.
 //! - [`convert`]: checked conversions from wire messages into domain values.
 //! - [`manifest`]: the model manifest both ends check a model against.
+//! - [`codewords`]: the learned codec's bit-packed codeword grid (`ColorPayload.data`).
 
+pub mod codewords;
 pub mod convert;
 pub mod manifest;
 
@@ -13,9 +15,11 @@ pub mod pb {
     tonic::include_proto!("semlink.v1");
 }
 
+pub use codewords::{CodewordError, CodewordGrid};
 pub use convert::{Intrinsics, ProtoError};
 
 pub mod prelude {
+    pub use crate::codewords::{CodewordError, CodewordGrid};
     pub use crate::convert::{Intrinsics, ProtoError};
     pub use crate::pb::{
         AckStatus, CameraIntrinsics, ColorCodec, ColorPayload, DepthCodec, DepthPayload,
