@@ -11,7 +11,7 @@ use semlink_rgbd::depth::DepthCodecKind;
 
 use crate::capture::{DumpSource, RgbdSource};
 use crate::config::{EdgeConfig, SourceConfig, SourceKind};
-use crate::encode::{make_color_codec, FrameEncoder};
+use crate::encode::{make_color_codec, ColorSettings, FrameEncoder};
 use crate::model::{self, LocalModel, ModelSpec};
 use crate::pipeline::{self, StreamConfig};
 use crate::summary::StreamSummary;
@@ -165,8 +165,21 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
     let (w, h) = source
         .frame_size()
         .unwrap_or((cfg.source.width, cfg.source.height));
-    let color = make_color_codec(cfg.encode.codec, cfg.encode.jpeg_quality, w, h)?;
-    let encoder = FrameEncoder::new(color, depth_codec, intrinsics, cfg.encode.snr_db);
+    // Planning the learned codec's tract graph takes a while: off the async workers.
+    let (encode_cfg, color_model) = (cfg.encode.clone(), model.clone());
+    let color = tokio::task::spawn_blocking(move || {
+        make_color_codec(&ColorSettings {
+            choice: encode_cfg.codec,
+            jpeg_quality: encode_cfg.jpeg_quality,
+            width: w,
+            height: h,
+            snr_db: encode_cfg.snr_db,
+            model: color_model.as_ref(),
+        })
+    })
+    .await
+    .map_err(|e| EdgeError::Model(e.to_string()))??;
+    let mut encoder = FrameEncoder::new(color, depth_codec, intrinsics, cfg.encode.snr_db);
     let run_id = opts.run_id.unwrap_or_else(|| {
         std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -177,6 +190,9 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
     let announced = model
         .as_ref()
         .filter(|_| encoder.color_codec() == pb::ColorCodec::LearnedVq);
+    if let Some(m) = announced {
+        encoder = encoder.with_model(m.manifest.model_id.clone(), m.sha256_bytes());
+    }
     let hello = pb::SessionHello {
         robot_id: cfg.robot_id.clone(),
         auth_token: String::new(),

@@ -202,6 +202,15 @@ impl EdgeConfig {
         {
             return Err("model.file and model.sha256 need model.id".into());
         }
+        if self.encode.codec == ColorChoice::Learned && self.model.id.is_empty() {
+            return Err(
+                "encode.codec = \"learned\" runs the encoder model: it needs [model] id (--model on the command line)"
+                    .into(),
+            );
+        }
+        if !self.encode.snr_db.is_finite() {
+            return Err("encode.snr_db must be a finite number of dB".into());
+        }
         if !self.model.sha256.is_empty()
             && (self.model.sha256.len() != 64
                 || !self.model.sha256.bytes().all(|b| b.is_ascii_hexdigit()))
@@ -262,6 +271,18 @@ mod tests {
         assert!(err.contains("source.dump"), "{err}");
         let err = EdgeConfig::parse("[source]\nkind = \"kinect\"\n").expect_err("kind");
         assert!(err.contains("kinect"), "{err}");
+    }
+
+    #[test]
+    fn the_learned_codec_needs_a_model() {
+        let err = EdgeConfig::parse("[source]\ndump = \"/d\"\n[encode]\ncodec = \"learned\"\n")
+            .expect_err("no model");
+        assert!(err.contains("[model] id"), "{err}");
+        let cfg = EdgeConfig::parse(
+            "[source]\ndump = \"/d\"\n[encode]\ncodec = \"learned\"\n[model]\nid = \"enc1\"\n",
+        )
+        .expect("learned with a model");
+        assert_eq!(cfg.encode.codec, ColorChoice::Learned);
     }
 
     #[test]

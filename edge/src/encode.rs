@@ -8,24 +8,47 @@ use semlink_rgbd::color::{ColorCodec, JpegCodec, RawColorCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::RgbdFrame;
 
-use crate::EdgeResult;
+use crate::model::LocalModel;
+use crate::quantize::LearnedColorCodec;
+use crate::{EdgeError, EdgeResult};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ColorChoice {
     Jpeg,
     Raw,
+    /// The learned semantic codec: the `[model]` encoder, VQ codeword indices.
+    Learned,
 }
 
-pub fn make_color_codec(
-    choice: ColorChoice,
-    jpeg_quality: u8,
-    width: u32,
-    height: u32,
-) -> EdgeResult<Box<dyn ColorCodec>> {
-    Ok(match choice {
-        ColorChoice::Jpeg => Box::new(JpegCodec::new(jpeg_quality)?),
-        ColorChoice::Raw => Box::new(RawColorCodec { width, height }),
+/// What a colour codec is built from: the choice, its settings, the frame size.
+#[derive(Debug, Clone, Copy)]
+pub struct ColorSettings<'a> {
+    pub choice: ColorChoice,
+    pub jpeg_quality: u8,
+    pub width: u32,
+    pub height: u32,
+    /// Channel SNR the learned codec encodes for.
+    pub snr_db: f32,
+    /// The verified encoder model; the learned codec needs one.
+    pub model: Option<&'a LocalModel>,
+}
+
+pub fn make_color_codec(s: &ColorSettings<'_>) -> EdgeResult<Box<dyn ColorCodec>> {
+    Ok(match s.choice {
+        ColorChoice::Jpeg => Box::new(JpegCodec::new(s.jpeg_quality)?),
+        ColorChoice::Raw => Box::new(RawColorCodec {
+            width: s.width,
+            height: s.height,
+        }),
+        ColorChoice::Learned => {
+            let model = s.model.ok_or_else(|| {
+                EdgeError::Config(
+                    "encode.codec = \"learned\" needs an encoder model: set [model] id (or --model)".into(),
+                )
+            })?;
+            Box::new(LearnedColorCodec::new(model, s.width, s.height, s.snr_db)?)
+        }
     })
 }
 
@@ -41,6 +64,8 @@ pub struct FrameEncoder {
     depth: DepthCodecKind,
     intrinsics: Intrinsics,
     snr_db: f32,
+    /// The learned codec's model: id and manifest SHA-256, in every header.
+    model: Option<(String, Vec<u8>)>,
     next_sequence: u64,
 }
 
@@ -56,8 +81,15 @@ impl FrameEncoder {
             depth,
             intrinsics,
             snr_db,
+            model: None,
             next_sequence: 1,
         }
+    }
+
+    /// Names the model the colour codec runs in every frame header.
+    pub fn with_model(mut self, model_id: String, sha256: Vec<u8>) -> Self {
+        self.model = Some((model_id, sha256));
+        self
     }
 
     pub fn color_codec(&self) -> pb::ColorCodec {
@@ -86,8 +118,8 @@ impl FrameEncoder {
             depth_stamp_ns: frame.depth_stamp_ns,
             intrinsics: Some(pb::CameraIntrinsics::from(&self.intrinsics)),
             color_codec: self.color.id() as i32,
-            model_id: String::new(),
-            model_sha256: Vec::new(),
+            model_id: self.model.as_ref().map(|m| m.0.clone()).unwrap_or_default(),
+            model_sha256: self.model.as_ref().map(|m| m.1.clone()).unwrap_or_default(),
             snr_db: self.snr_db,
             width: frame.width(),
             height: frame.height(),
@@ -102,5 +134,24 @@ impl FrameEncoder {
             },
             timing,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_learned_codec_without_a_model_says_so() {
+        let settings = ColorSettings {
+            choice: ColorChoice::Learned,
+            jpeg_quality: 90,
+            width: 64,
+            height: 48,
+            snr_db: 20.0,
+            model: None,
+        };
+        let err = make_color_codec(&settings).err().expect("no model");
+        assert!(err.to_string().contains("[model] id"), "{err}");
     }
 }

@@ -1,8 +1,9 @@
 //! semlink edge agent.
 //!
 //! Data path: [`capture`] (RGB-D sources, recording) → [`encode`] (colour and
-//! depth codecs into wire frames) → [`queue`] (bounded send queue) → [`uplink`]
-//! (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
+//! depth codecs into wire frames; [`quantize`]: the learned colour codec, VQ
+//! codeword indices from the encoder model) → [`queue`] (bounded send queue)
+//! → [`uplink`] (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
 //! join them; [`agent`] builds all of it from a [`config`], with the encoder
 //! [`model`] fetched and verified first; [`service`] talks to systemd;
 //! [`bench`] measures the codecs.
@@ -15,6 +16,7 @@ pub mod encode;
 pub mod error;
 pub mod model;
 pub mod pipeline;
+pub mod quantize;
 pub mod queue;
 pub mod service;
 pub mod summary;

@@ -34,6 +34,9 @@ pub enum RgbdError {
     },
     #[error("JPEG: {0}")]
     Jpeg(String),
+    /// A colour codec outside this crate (the learned codec) failed.
+    #[error("{codec} colour codec: {why}")]
+    ColorCodec { codec: String, why: String },
     #[error("corrupt {codec} depth payload: {why}")]
     CorruptDepth { codec: &'static str, why: String },
     #[error("unsupported codec: {0}")]

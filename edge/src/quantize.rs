@@ -1,0 +1,134 @@
+//! The learned colour codec on the edge: the verified encoder model run by
+//! tract (`semlink-encoder`) turns each frame into VQ codeword indices,
+//! bit-packed as `semlink_proto::codewords` for `COLOR_CODEC_LEARNED_VQ`.
+//! Its decoder half runs only in the cloud.
+
+use std::path::Path;
+
+use image::RgbImage;
+use semlink_encoder::OnnxEncoder;
+use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
+use semlink_rgbd::color::ColorCodec;
+use semlink_rgbd::{RgbdError, RgbdResult};
+
+use crate::model::LocalModel;
+use crate::{EdgeError, EdgeResult};
+
+pub struct LearnedColorCodec {
+    encoder: OnnxEncoder,
+    model_id: String,
+    snr_db: f32,
+}
+
+impl LearnedColorCodec {
+    /// The verified model's encoder, planned for `width x height` frames,
+    /// encoding for a channel of `snr_db`.
+    pub fn new(model: &LocalModel, width: u32, height: u32, snr_db: f32) -> EdgeResult<Self> {
+        Self::from_file(
+            &model.manifest.model_id,
+            &model.encoder_path,
+            width,
+            height,
+            snr_db,
+        )
+    }
+
+    /// An encoder file, unverified (tests, benchmarks).
+    pub fn from_file(
+        model_id: &str,
+        path: &Path,
+        width: u32,
+        height: u32,
+        snr_db: f32,
+    ) -> EdgeResult<Self> {
+        if !snr_db.is_finite() {
+            return Err(EdgeError::Config(format!(
+                "encode.snr_db must be finite, got {snr_db}"
+            )));
+        }
+        let encoder = OnnxEncoder::load(path, width as usize, height as usize)
+            .map_err(|e| EdgeError::Model(format!("model {model_id}: {e}")))?;
+        let (gw, gh) = encoder.grid_size();
+        tracing::info!(model = %model_id, width, height, grid = %format!("{gw}x{gh}"), bits = encoder.bits(), snr_db, "learned colour codec ready");
+        Ok(Self {
+            encoder,
+            model_id: model_id.to_string(),
+            snr_db,
+        })
+    }
+
+    pub fn encoder(&self) -> &OnnxEncoder {
+        &self.encoder
+    }
+}
+
+impl ColorCodec for LearnedColorCodec {
+    fn id(&self) -> ColorCodecId {
+        ColorCodecId::LearnedVq
+    }
+
+    fn name(&self) -> String {
+        format!("learned-{}", self.model_id)
+    }
+
+    fn encode(&mut self, rgb: &RgbImage) -> RgbdResult<ColorPayload> {
+        let grid =
+            self.encoder
+                .encode_image(rgb, self.snr_db)
+                .map_err(|e| RgbdError::ColorCodec {
+                    codec: self.name(),
+                    why: e.to_string(),
+                })?;
+        Ok(ColorPayload {
+            codec: ColorCodecId::LearnedVq as i32,
+            data: grid.pack(),
+        })
+    }
+
+    fn decode(&mut self, _: &ColorPayload) -> RgbdResult<RgbImage> {
+        Err(RgbdError::ColorCodec {
+            codec: self.name(),
+            why: "the learned codec decodes only in the cloud: the edge holds the encoder half"
+                .into(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use semlink_encoder::synthetic::{synthetic, test_image, SyntheticSpec};
+    use semlink_proto::codewords::CodewordGrid;
+
+    #[test]
+    fn encodes_frames_into_packed_codewords() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("encoder.onnx");
+        let weights = synthetic(&SyntheticSpec::small(true), 9);
+        std::fs::write(&path, semlink_encoder::to_onnx(&weights).expect("export")).expect("write");
+        let mut codec = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0).expect("codec");
+        assert_eq!(
+            (codec.id(), codec.name()),
+            (ColorCodecId::LearnedVq, "learned-m1".into())
+        );
+        let rgb = RgbImage::from_raw(64, 48, test_image(64, 48, 3)).expect("image");
+        let payload = codec.encode(&rgb).expect("encode");
+        assert_eq!(payload.codec, ColorCodecId::LearnedVq as i32);
+        let grid = CodewordGrid::unpack(&payload.data).expect("unpack");
+        assert_eq!((grid.width, grid.height, grid.bits), (4, 3, 6));
+        let want = semlink_encoder::reference::encode(&weights, rgb.as_raw(), 64, 48, 15.0)
+            .expect("reference");
+        assert_eq!(grid, want);
+
+        let err = codec.decode(&payload).expect_err("edge cannot decode");
+        assert!(err.to_string().contains("only in the cloud"), "{err}");
+        let err = codec.encode(&RgbImage::new(32, 32)).expect_err("size");
+        assert!(err.to_string().contains("64x48"), "{err}");
+
+        std::fs::write(&path, b"not a model").expect("write");
+        let err = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0)
+            .err()
+            .expect("not onnx");
+        assert!(err.to_string().contains("not an ONNX model"), "{err}");
+    }
+}
