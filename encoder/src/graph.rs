@@ -19,7 +19,7 @@ use tract_onnx::pb::attribute_proto::AttributeType;
 use tract_onnx::pb::tensor_proto::DataType;
 use tract_onnx::pb::tensor_shape_proto::{dimension, Dimension};
 
-use crate::weights::{ConvWeights, EdgeEncoderWeights, EncoderLayer};
+use crate::weights::{ConvWeights, EdgeEncoderWeights, EncoderLayer, SnrAttention};
 use crate::EncoderResult;
 
 pub const OPSET: i64 = 13;
@@ -195,59 +195,64 @@ fn value_info(name: &str, elem: DataType, dims: &[Dim]) -> pb::ValueInfoProto {
     }
 }
 
-/// The graph for `weights`, checked first ([`EdgeEncoderWeights::validate`]).
-pub fn to_model_proto(weights: &EdgeEncoderWeights) -> EncoderResult<pb::ModelProto> {
-    weights.validate()?;
-    let mut b = Builder::default();
-    let mean = b.f32s("input.mean".into(), &[1, 3, 1, 1], &weights.input_mean);
-    let std = b.f32s("input.std".into(), &[1, 3, 1, 1], &weights.input_std);
-    let x = b.node("Sub", &[INPUT_IMAGE, &mean], "input.centred".into(), vec![]);
-    let mut x = b.node("Div", &[&x, &std], "input.normalized".into(), vec![]);
-    for (i, layer) in weights.layers.iter().enumerate() {
-        x = b.layer(i, &x, layer);
+impl Builder {
+    /// `(x - mean) / std` on the `image` input.
+    fn normalize(&mut self, weights: &EdgeEncoderWeights) -> String {
+        let mean = self.f32s("input.mean".into(), &[1, 3, 1, 1], &weights.input_mean);
+        let std = self.f32s("input.std".into(), &[1, 3, 1, 1], &weights.input_std);
+        let x = self.node("Sub", &[INPUT_IMAGE, &mean], "input.centred".into(), vec![]);
+        self.node("Div", &[&x, &std], "input.normalized".into(), vec![])
     }
-    let d = weights.code_dim;
-    if let Some(a) = &weights.attention {
-        let w = b.f32s("attention.weight".into(), &[1, d], &a.weight);
-        let bias = b.f32s("attention.bias".into(), &[d], &a.bias);
-        let fc = b.node(
+
+    /// `z * sigmoid(snr_db * w + b)`, the scale broadcast over the grid.
+    fn attention(&mut self, z: &str, a: &SnrAttention, d: usize) -> String {
+        let w = self.f32s("attention.weight".into(), &[1, d], &a.weight);
+        let bias = self.f32s("attention.bias".into(), &[d], &a.bias);
+        let fc = self.node(
             "Gemm",
             &[INPUT_SNR, &w, &bias],
             "attention.fc".into(),
             vec![],
         );
-        let scale = b.node("Sigmoid", &[&fc], "attention.scale".into(), vec![]);
-        let shape = b.i64s("attention.shape".into(), &[1, d as i64, 1, 1]);
-        let scale = b.node(
+        let scale = self.node("Sigmoid", &[&fc], "attention.scale".into(), vec![]);
+        let shape = self.i64s("attention.shape".into(), &[1, d as i64, 1, 1]);
+        let scale = self.node(
             "Reshape",
             &[&scale, &shape],
             "attention.scale4d".into(),
             vec![],
         );
-        x = b.node("Mul", &[&x, &scale], "latent.attended".into(), vec![]);
+        self.node("Mul", &[z, &scale], "latent.attended".into(), vec![])
     }
-    // Eq. 5: argmin_k ||z - e_k||^2 = argmin_k ||e_k||^2 - 2 z·e_k.
-    let k = weights.codebook_size;
-    let minus_2e: Vec<f32> = weights.codebook.iter().map(|e| -2.0 * e).collect();
-    let norms: Vec<f32> = (0..k)
-        .map(|i| weights.codeword(i).iter().map(|e| e * e).sum())
-        .collect();
-    let w = b.f32s("vq.minus_2e".into(), &[k, d, 1, 1], &minus_2e);
-    let n = b.f32s("vq.norms".into(), &[k], &norms);
-    let dist = b.node(
-        "Conv",
-        &[&x, &w, &n],
-        "vq.distance".into(),
-        vec![attr_ints("kernel_shape", &[1, 1])],
-    );
-    b.node(
-        "ArgMin",
-        &[&dist],
-        OUTPUT_INDICES.into(),
-        vec![attr_int("axis", 1), attr_int("keepdims", 0)],
-    );
 
-    let mut inputs = vec![value_info(
+    /// Eq. 5: `argmin_k ||z - e_k||^2 = argmin_k ||e_k||^2 - 2 z·e_k`, a 1x1
+    /// conv then ArgMin over the codeword axis.
+    fn vq(&mut self, z: &str, weights: &EdgeEncoderWeights) -> String {
+        let (k, d) = (weights.codebook_size, weights.code_dim);
+        let minus_2e: Vec<f32> = weights.codebook.iter().map(|e| -2.0 * e).collect();
+        let norms: Vec<f32> = (0..k)
+            .map(|i| weights.codeword(i).iter().map(|e| e * e).sum())
+            .collect();
+        let w = self.f32s("vq.minus_2e".into(), &[k, d, 1, 1], &minus_2e);
+        let n = self.f32s("vq.norms".into(), &[k], &norms);
+        let dist = self.node(
+            "Conv",
+            &[z, &w, &n],
+            "vq.distance".into(),
+            vec![attr_ints("kernel_shape", &[1, 1])],
+        );
+        self.node(
+            "ArgMin",
+            &[&dist],
+            OUTPUT_INDICES.into(),
+            vec![attr_int("axis", 1), attr_int("keepdims", 0)],
+        )
+    }
+}
+
+/// `image` f32 [1,3,height,width], `snr_db` f32 [1,1] → `indices` i64 [1,h,w].
+fn inputs_outputs() -> (Vec<pb::ValueInfoProto>, Vec<pb::ValueInfoProto>) {
+    let image = value_info(
         INPUT_IMAGE,
         DataType::Float,
         &[
@@ -256,15 +261,11 @@ pub fn to_model_proto(weights: &EdgeEncoderWeights) -> EncoderResult<pb::ModelPr
             Dim::Named("height"),
             Dim::Named("width"),
         ],
-    )];
+    );
     // The ablation without attention still takes snr_db, so that every
     // encoder is run the same way; the graph just does not read it.
-    inputs.push(value_info(
-        INPUT_SNR,
-        DataType::Float,
-        &[Dim::Fixed(1), Dim::Fixed(1)],
-    ));
-    let outputs = vec![value_info(
+    let snr = value_info(INPUT_SNR, DataType::Float, &[Dim::Fixed(1), Dim::Fixed(1)]);
+    let indices = value_info(
         OUTPUT_INDICES,
         DataType::Int64,
         &[
@@ -272,11 +273,38 @@ pub fn to_model_proto(weights: &EdgeEncoderWeights) -> EncoderResult<pb::ModelPr
             Dim::Named("grid_height"),
             Dim::Named("grid_width"),
         ],
-    )];
-    let meta = |key: &str, value: String| pb::StringStringEntryProto {
+    );
+    (vec![image, snr], vec![indices])
+}
+
+fn metadata(weights: &EdgeEncoderWeights) -> Vec<pb::StringStringEntryProto> {
+    [
+        (META_FORMAT, FORMAT.to_string()),
+        (META_CODEBOOK_SIZE, weights.codebook_size.to_string()),
+        (META_CODE_DIM, weights.code_dim.to_string()),
+        (META_DOWNSAMPLE, weights.downsample_factor().to_string()),
+    ]
+    .into_iter()
+    .map(|(key, value)| pb::StringStringEntryProto {
         key: key.into(),
         value,
-    };
+    })
+    .collect()
+}
+
+/// The graph for `weights`, checked first ([`EdgeEncoderWeights::validate`]).
+pub fn to_model_proto(weights: &EdgeEncoderWeights) -> EncoderResult<pb::ModelProto> {
+    weights.validate()?;
+    let mut b = Builder::default();
+    let mut x = b.normalize(weights);
+    for (i, layer) in weights.layers.iter().enumerate() {
+        x = b.layer(i, &x, layer);
+    }
+    if let Some(a) = &weights.attention {
+        x = b.attention(&x, a, weights.code_dim);
+    }
+    b.vq(&x, weights);
+    let (input, output) = inputs_outputs();
     Ok(pb::ModelProto {
         ir_version: IR_VERSION,
         opset_import: vec![pb::OperatorSetIdProto {
@@ -290,16 +318,11 @@ pub fn to_model_proto(weights: &EdgeEncoderWeights) -> EncoderResult<pb::ModelPr
             name: "semlink_edge_encoder".into(),
             node: b.nodes,
             initializer: b.initializers,
-            input: inputs,
-            output: outputs,
+            input,
+            output,
             ..Default::default()
         }),
-        metadata_props: vec![
-            meta(META_FORMAT, FORMAT.into()),
-            meta(META_CODEBOOK_SIZE, k.to_string()),
-            meta(META_CODE_DIM, d.to_string()),
-            meta(META_DOWNSAMPLE, weights.downsample_factor().to_string()),
-        ],
+        metadata_props: metadata(weights),
         ..Default::default()
     })
 }

@@ -267,6 +267,11 @@ impl EdgeEncoderWeights {
                 ),
             ));
         }
+        self.validate_codebook()?;
+        self.validate_attention()
+    }
+
+    fn validate_codebook(&self) -> EncoderResult<()> {
         if self.codebook_size > MAX_CODEBOOK_SIZE {
             return Err(EncoderError::CodebookTooLarge(self.codebook_size));
         }
@@ -284,21 +289,26 @@ impl EdgeEncoderWeights {
         if !all_finite(&self.codebook) {
             return Err(EncoderError::weights("codebook", "holds NaN or infinity"));
         }
-        if let Some(a) = &self.attention {
-            if a.weight.len() != self.code_dim || a.bias.len() != self.code_dim {
-                return Err(EncoderError::weights(
-                    "attention",
-                    format!(
-                        "weight {} and bias {} values, code_dim is {}",
-                        a.weight.len(),
-                        a.bias.len(),
-                        self.code_dim
-                    ),
-                ));
-            }
-            if !all_finite(&a.weight) || !all_finite(&a.bias) {
-                return Err(EncoderError::weights("attention", "holds NaN or infinity"));
-            }
+        Ok(())
+    }
+
+    fn validate_attention(&self) -> EncoderResult<()> {
+        let Some(a) = &self.attention else {
+            return Ok(());
+        };
+        if a.weight.len() != self.code_dim || a.bias.len() != self.code_dim {
+            return Err(EncoderError::weights(
+                "attention",
+                format!(
+                    "weight {} and bias {} values, code_dim is {}",
+                    a.weight.len(),
+                    a.bias.len(),
+                    self.code_dim
+                ),
+            ));
+        }
+        if !all_finite(&a.weight) || !all_finite(&a.bias) {
+            return Err(EncoderError::weights("attention", "holds NaN or infinity"));
         }
         Ok(())
     }
