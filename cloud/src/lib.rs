@@ -11,6 +11,7 @@
 pub mod align;
 pub mod api;
 pub mod auth;
+pub mod codec;
 pub mod decode;
 pub mod error;
 pub mod fuse;

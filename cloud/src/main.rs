@@ -69,8 +69,13 @@ enum Command {
     /// Map a recorded dump: localization, segmentation and mapping threads; writes
     /// map.ot (OctoMap ColorOcTree), map.ply, map.png, map.semlink and trajectory.txt.
     Map(semlink_cloud::pipeline::offline_map::MapArgs),
+    /// Train a colour codec (ours, its ablation, VQ-VAE, Deep-JSCC) into a model directory.
+    Train(semlink_cloud::codec::train_cmd::TrainCodecArgs),
     /// Train the segmentation net on labelled dumps (semlink-sim) into a model directory.
     TrainSeg(semlink_cloud::segment::train_cmd::TrainSegArgs),
+    /// Geometric pseudo-labels (floor, walls, table tops from plane fits) for a real dump
+    /// with ground-truth poses, written as a labelled dump for train-seg.
+    PseudoLabel(semlink_cloud::segment::pseudo::PseudoLabelArgs),
     /// Per-class IoU and mIoU of a segmentation model on labelled dumps.
     EvalSeg(semlink_cloud::segment::eval_cmd::EvalSegArgs),
     /// Time the octree map's scan insertion against liboctomap on the same clouds.
@@ -124,6 +129,22 @@ fn main() -> Result<()> {
                 .with_context(|| format!("mapping {}", args.dump.display()))?;
             print_report(args.json, &report, |r| r.table())
         }
+        Command::Train(args) => {
+            let report = semlink_cloud::codec::train_cmd::train_codec(&args, !args.json)
+                .context("train")?;
+            print_report(args.json, &report, |r| {
+                format!(
+                    "{}: {} training images, {} iterations in {:.0} s\nheld-out PSNR (dB) by path and SNR: {}\ncodebook use: {}\nmodel written to {}\n",
+                    r.model_id,
+                    r.train_images,
+                    r.iterations,
+                    r.seconds,
+                    r.val_psnr_db,
+                    r.codebook_usage.map_or("-".into(), |u| format!("{:.1} %", u * 100.0)),
+                    r.model_dir
+                )
+            })
+        }
         Command::TrainSeg(args) => {
             let report = semlink_cloud::segment::train_cmd::train_seg(&args, !args.json)
                 .context("train-seg")?;
@@ -139,6 +160,11 @@ fn main() -> Result<()> {
                     r.model_dir
                 )
             })
+        }
+        Command::PseudoLabel(args) => {
+            let report = semlink_cloud::segment::pseudo::pseudo_label(&args, !args.json)
+                .with_context(|| format!("pseudo-labelling {}", args.dump.display()))?;
+            print_report(args.json, &report, |r| r.table())
         }
         Command::EvalSeg(args) => {
             let report = semlink_cloud::segment::eval_cmd::eval_seg(&args, !args.json)

@@ -6,9 +6,11 @@
 //! [`plot`]: curves to PNG.
 
 pub mod classes;
+pub mod codec;
 pub mod error;
 pub mod plot;
 pub mod segment;
+pub mod train_io;
 
 pub use error::{NnError, NnResult};
 

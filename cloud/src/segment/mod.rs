@@ -4,6 +4,7 @@
 
 pub mod choice;
 pub mod eval_cmd;
+pub mod pseudo;
 pub mod train_cmd;
 
 pub use choice::SegmenterChoice;

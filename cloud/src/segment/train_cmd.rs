@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use semlink_nn::segment::dataset::LabelledFrames;
-use semlink_nn::segment::train::{evaluate, train, TrainConfig};
+use semlink_nn::segment::train::{evaluate, train, TrainConfig, TrainStart};
 use semlink_nn::segment::{SegModelManifest, SegmentationReport};
 use semlink_proto::manifest::sha256_hex;
 use serde::Serialize;
@@ -38,8 +38,12 @@ pub struct TrainSegArgs {
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
     /// Continue from the checkpoint in --out.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init")]
     pub resume: bool,
+    /// Fine-tune: start from this model directory's weights (e.g. models/seg); its
+    /// width and classes must match.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// libtorch threads.
     #[arg(long, default_value_t = 2)]
     pub threads: i32,
@@ -107,6 +111,31 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
         eval_every: (args.iterations / 10).max(1),
         ..TrainConfig::default()
     };
+    let mut init_manifest = None;
+    let init_weights = match &args.init {
+        Some(dir) => {
+            let m = SegModelManifest::read(dir)?;
+            if m.config.width != args.width
+                || m.classes.iter().map(|c| &c.name).ne(train_set.classes.iter().map(|c| &c.name))
+            {
+                return Err(CloudError::Internal(format!(
+                    "--init {}: its width {} / classes differ from --width {} and the data's classes",
+                    dir.display(),
+                    m.config.width,
+                    args.width
+                )));
+            }
+            let weights = m.verified_weights(dir)?;
+            init_manifest = Some(m);
+            Some(weights)
+        }
+        None => None,
+    };
+    let start_from = match (&init_weights, args.resume) {
+        (Some(w), _) => TrainStart::From(w),
+        (None, true) => TrainStart::Resume,
+        (None, false) => TrainStart::Fresh,
+    };
     let started = std::time::Instant::now();
     let training = bar(args.iterations as u64, "iterations");
     let (vs, net, curve) = train(
@@ -114,7 +143,7 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
         &val_set,
         &cfg,
         &args.out,
-        args.resume,
+        start_from,
         &training,
     )?;
     training.finish_and_clear();
@@ -156,6 +185,11 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
             "learning_rate": cfg.learning_rate,
             "seconds": seconds,
             "final_loss": final_loss,
+            "fine_tuned_from": init_manifest.as_ref().map(|m| serde_json::json!({
+                "model_id": m.model_id,
+                "training": m.training,
+                "evaluation": m.evaluation,
+            })),
         }),
         evaluation: serde_json::json!({
             "data": paths(&args.val),

@@ -2,7 +2,7 @@
 //! cross-entropy, Adam with a cosine schedule, held-out mIoU, curves (CSV + PNG), checkpoints.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -14,6 +14,7 @@ use super::input::normalize_rgb;
 use super::metrics::{ConfusionMatrix, IGNORE_LABEL};
 use super::net::{SctNet, SctNetConfig};
 use crate::plot::{line_plot, Series};
+use crate::train_io::{load_checkpoint, open_curve_csv, save_checkpoint};
 use crate::{NnError, NnResult};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -58,19 +59,28 @@ struct Checkpoint {
     config: TrainConfig,
 }
 
-const CHECKPOINT_WEIGHTS: &str = "checkpoint.safetensors";
-const CHECKPOINT_STATE: &str = "checkpoint.json";
 
-/// Trains in `out` (curves, checkpoints) and returns the trained variables and net. With
-/// `resume`, weights and iteration come from `out`'s checkpoint; Adam's moments start afresh.
+/// Where training starts from.
+#[derive(Debug, Clone, Copy)]
+pub enum TrainStart<'a> {
+    /// Random weights.
+    Fresh,
+    /// Weights and iteration from `out`'s checkpoint (Adam's moments start afresh).
+    Resume,
+    /// Fine-tuning: these weights (a model's safetensors, same architecture), iteration 0.
+    From(&'a Path),
+}
+
+/// Trains in `out` (curves, checkpoints) and returns the trained variables and net.
 pub fn train(
     train_set: &LabelledFrames,
     val_set: &LabelledFrames,
     cfg: &TrainConfig,
     out: &Path,
-    resume: bool,
+    start_from: TrainStart<'_>,
     progress: &indicatif::ProgressBar,
 ) -> NnResult<(tch::nn::VarStore, SctNet, Vec<CurvePoint>)> {
+    let resume = matches!(start_from, TrainStart::Resume);
     tch::manual_seed(cfg.seed as i64);
     let net_cfg = SctNetConfig {
         in_channels: 4,
@@ -81,11 +91,13 @@ pub fn train(
     let net = SctNet::new(&vs.root(), net_cfg);
     let mut start = 0;
     if resume {
-        let state: Checkpoint = read_json(&out.join(CHECKPOINT_STATE))?;
-        let weights = out.join(CHECKPOINT_WEIGHTS);
-        vs.load(&weights).map_err(|e| NnError::torch(&weights, e))?;
+        let state: Checkpoint = load_checkpoint(&mut vs, out)?;
         start = state.iteration;
         tracing::info!(iteration = start, "resumed from {}", out.display());
+    }
+    if let TrainStart::From(weights) = start_from {
+        vs.load(weights).map_err(|e| NnError::torch(weights, e))?;
+        tracing::info!("fine-tuning from {}", weights.display());
     }
     let mut opt = tch::nn::Adam::default()
         .wd(1e-4)
@@ -93,7 +105,7 @@ pub fn train(
     let weights = class_weights(&train_set.class_frequencies());
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed.wrapping_add(start as u64));
     let mut curve = Vec::new();
-    let mut csv = open_curve_csv(out, resume)?;
+    let mut csv = open_curve_csv(out, "iteration,loss,val_miou", resume)?;
     progress.set_length(cfg.iterations as u64);
     progress.set_position(start as u64);
     let mut running = None::<f64>;
@@ -133,7 +145,14 @@ pub fn train(
                 miou * 100.0
             ));
             curve.push(point);
-            save_checkpoint(&vs, out, done, cfg)?;
+            save_checkpoint(
+                &vs,
+                out,
+                &Checkpoint {
+                    iteration: done,
+                    config: cfg.clone(),
+                },
+            )?;
         } else if done % 20 == 0 {
             curve.push(CurvePoint {
                 iteration: done,
@@ -212,48 +231,6 @@ fn class_weights(freq: &[f64]) -> Tensor {
     let mean = raw.iter().sum::<f64>() / raw.len().max(1) as f64;
     let w: Vec<f32> = raw.iter().map(|r| (r / mean) as f32).collect();
     Tensor::from_slice(&w)
-}
-
-fn save_checkpoint(
-    vs: &tch::nn::VarStore,
-    out: &Path,
-    iteration: usize,
-    cfg: &TrainConfig,
-) -> NnResult<()> {
-    // Written beside and renamed, so an interrupted save leaves the previous checkpoint.
-    let tmp = out.join("checkpoint.tmp.safetensors");
-    vs.save(&tmp).map_err(|e| NnError::torch(&tmp, e))?;
-    let dst = out.join(CHECKPOINT_WEIGHTS);
-    std::fs::rename(&tmp, &dst).map_err(|e| NnError::io(&dst, e))?;
-    let state = Checkpoint {
-        iteration,
-        config: cfg.clone(),
-    };
-    let path = out.join(CHECKPOINT_STATE);
-    let text =
-        serde_json::to_string_pretty(&state).map_err(|e| NnError::invalid(&path, e.to_string()))?;
-    std::fs::write(&path, text).map_err(|e| NnError::io(&path, e))
-}
-
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> NnResult<T> {
-    let text = std::fs::read(path).map_err(|e| NnError::io(path, e))?;
-    serde_json::from_slice(&text).map_err(|e| NnError::invalid(path, e.to_string()))
-}
-
-fn open_curve_csv(out: &Path, append: bool) -> NnResult<std::fs::File> {
-    let path: PathBuf = out.join("curves.csv");
-    let exists = path.exists();
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(append)
-        .write(true)
-        .truncate(!append)
-        .open(&path)
-        .map_err(|e| NnError::io(&path, e))?;
-    if !append || !exists {
-        writeln!(f, "iteration,loss,val_miou").map_err(|e| NnError::io(&path, e))?;
-    }
-    Ok(f)
 }
 
 fn plot_curves(out: &Path, curve: &[CurvePoint]) -> NnResult<()> {
@@ -337,7 +314,7 @@ mod tests {
         };
         let dir = tempfile::tempdir().expect("tempdir");
         let bar = indicatif::ProgressBar::hidden();
-        let (_, net, curve) = train(&set, &set, &cfg, dir.path(), false, &bar).expect("train");
+        let (_, net, curve) = train(&set, &set, &cfg, dir.path(), TrainStart::Fresh, &bar).expect("train");
         let first = curve.first().expect("curve").loss;
         let last = curve.last().expect("curve").loss;
         // The curve's loss is a running average, so it lags the model.
@@ -357,7 +334,7 @@ mod tests {
             iterations: 40,
             ..cfg
         };
-        let (_, _, more) = train(&set, &set, &longer, dir.path(), true, &bar).expect("resume");
+        let (_, _, more) = train(&set, &set, &longer, dir.path(), TrainStart::Resume, &bar).expect("resume");
         assert_eq!(more.first().map(|p| p.iteration), Some(40));
     }
 }

@@ -1,0 +1,118 @@
+//! What a codec model is: the architecture's sizes and which parts it has.
+
+use serde::{Deserialize, Serialize};
+
+/// The families compared in `semlink-cloud eval`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum CodecKind {
+    /// Ours: E → SNR attention → VQ → channel coding (analog) or packed indices (digital)
+    /// → SNR attention → R.
+    Semantic,
+    /// VQ-VAE: E → VQ → R, no attention, no channel coding (digital path only).
+    VqVae,
+    /// Deep-JSCC (Bourtsoulatze et al. 2019): PReLU conv encoder, power normalization,
+    /// AWGN, mirrored decoder; analog only.
+    DeepJscc,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CodecConfig {
+    pub kind: CodecKind,
+    /// Channels after conv1, conv2 and the first residual block.
+    pub widths: [i64; 3],
+    /// D: the embedding (and codebook vector) size.
+    pub code_dim: i64,
+    /// K: codebook vectors.
+    pub codebook_size: i64,
+    /// 16 (both residual blocks down-sample) or 8 (the second keeps the size).
+    pub downsample: i64,
+    /// Real channel symbols per code position on the analog path.
+    pub channel_symbols: i64,
+    /// SNR attention on both ends (off for the ablation).
+    pub attention: bool,
+}
+
+impl CodecConfig {
+    pub fn semantic() -> Self {
+        Self {
+            kind: CodecKind::Semantic,
+            widths: [32, 64, 96],
+            code_dim: 64,
+            codebook_size: 256,
+            downsample: 16,
+            channel_symbols: 8,
+            attention: true,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.widths.iter().any(|&w| !(1..=1024).contains(&w))
+            || !(1..=1024).contains(&self.code_dim)
+        {
+            return Err("widths and code_dim must be in 1..=1024".into());
+        }
+        if !(2..=65536).contains(&self.codebook_size) {
+            return Err("codebook_size must be in 2..=65536".into());
+        }
+        if !matches!(self.downsample, 8 | 16) {
+            return Err("downsample must be 8 or 16".into());
+        }
+        if !(1..=256).contains(&self.channel_symbols) {
+            return Err("channel_symbols must be in 1..=256".into());
+        }
+        Ok(())
+    }
+
+    /// Bits per code index: ceil(log2 K).
+    pub fn index_bits(&self) -> u32 {
+        (self.codebook_size.max(2) as u64 - 1).ilog2() + 1
+    }
+
+    /// Code grid for an image: each stride-2 layer halves, rounding up.
+    pub fn grid(&self, width: i64, height: i64) -> (i64, i64) {
+        let steps = self.downsample.ilog2();
+        let mut wh = (width, height);
+        for _ in 0..steps {
+            wh = ((wh.0 + 1) / 2, (wh.1 + 1) / 2);
+        }
+        wh
+    }
+
+    /// Real channel uses per frame on the analog path.
+    pub fn channel_uses(&self, width: i64, height: i64) -> i64 {
+        let (w, h) = self.grid(width, height);
+        w * h * self.channel_symbols
+    }
+
+    /// Payload bits per frame on the digital path (before the wire header).
+    pub fn digital_bits(&self, width: i64, height: i64) -> i64 {
+        let (w, h) = self.grid(width, height);
+        w * h * self.index_bits() as i64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes() {
+        let c = CodecConfig::semantic();
+        assert_eq!(c.index_bits(), 8);
+        assert_eq!(c.grid(640, 480), (40, 30));
+        assert_eq!(c.grid(100, 75), (7, 5));
+        assert_eq!(c.digital_bits(640, 480), 1200 * 8);
+        let k = CodecConfig {
+            codebook_size: 1000,
+            ..c
+        };
+        assert_eq!(k.index_bits(), 10);
+        let k2 = CodecConfig {
+            codebook_size: 1024,
+            ..c
+        };
+        assert_eq!(k2.index_bits(), 10);
+        assert!(CodecConfig { downsample: 4, ..c }.validate().is_err());
+    }
+}
