@@ -62,8 +62,6 @@ pub enum CodewordError {
     },
     #[error("codeword index {index} at cell {cell} does not fit in {bits} bits")]
     IndexRange { cell: usize, index: u16, bits: u8 },
-    #[error("a codebook of {0} entries needs more than {MAX_BITS} bits per index")]
-    CodebookSize(usize),
 }
 
 /// Bits per index for a codebook of `codebook_size` entries: `ceil(log2 k)`,
