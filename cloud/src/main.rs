@@ -7,7 +7,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
-use semlink_cloud::pipeline::offline::{track_dump, TrackCodec};
+use semlink_cloud::pipeline::offline::{track_dump, ColourPath, TrackCodec};
+use semlink_cloud::pipeline::replay::LearnedArgs;
 use semlink_cloud::server::{serve, ServerConfig};
 
 #[derive(Parser)]
@@ -51,6 +52,8 @@ enum Command {
         codec: TrackCodec,
         #[arg(long, default_value_t = 90)]
         jpeg_quality: u8,
+        #[command(flatten)]
+        learned: LearnedArgs,
         /// Only the first N frames.
         #[arg(long)]
         frames: Option<usize>,
@@ -71,6 +74,11 @@ enum Command {
     Map(semlink_cloud::pipeline::offline_map::MapArgs),
     /// Train a colour codec (ours, its ablation, VQ-VAE, Deep-JSCC) into a model directory.
     Train(semlink_cloud::codec::train_cmd::TrainCodecArgs),
+    /// The learned codec vs Deep-JSCC, VQ-VAE and JPEG on a test dump: PSNR/MS-SSIM vs SNR,
+    /// rate-distortion, time vs image size; tables and PNG plots.
+    Eval(semlink_cloud::codec::eval_cmd::EvalArgs),
+    /// Export a trained VQ codec's edge half to ONNX (encoder.onnx) and check it in tract.
+    Export(semlink_cloud::codec::export_cmd::ExportArgs),
     /// Train the segmentation net on labelled dumps (semlink-sim) into a model directory.
     TrainSeg(semlink_cloud::segment::train_cmd::TrainSegArgs),
     /// Geometric pseudo-labels (floor, walls, table tops from plane fits) for a real dump
@@ -130,8 +138,8 @@ fn main() -> Result<()> {
             print_report(args.json, &report, |r| r.table())
         }
         Command::Train(args) => {
-            let report = semlink_cloud::codec::train_cmd::train_codec(&args, !args.json)
-                .context("train")?;
+            let report =
+                semlink_cloud::codec::train_cmd::train_codec(&args, !args.json).context("train")?;
             print_report(args.json, &report, |r| {
                 format!(
                     "{}: {} training images, {} iterations in {:.0} s\nheld-out PSNR (dB) by path and SNR: {}\ncodebook use: {}\nmodel written to {}\n",
@@ -142,6 +150,29 @@ fn main() -> Result<()> {
                     r.val_psnr_db,
                     r.codebook_usage.map_or("-".into(), |u| format!("{:.1} %", u * 100.0)),
                     r.model_dir
+                )
+            })
+        }
+        Command::Eval(args) => {
+            let report = semlink_cloud::codec::eval_cmd::eval(&args, !args.json)
+                .with_context(|| format!("evaluating on {}", args.dump.display()))?;
+            print_report(args.json, &report, |r| r.table())
+        }
+        Command::Export(args) => {
+            let report = semlink_cloud::codec::export_cmd::export(&args)
+                .with_context(|| format!("exporting {}", args.model.display()))?;
+            print_report(args.json, &report, |r| {
+                format!(
+                    "{}: {} ({} bytes){}\n",
+                    r.model_id,
+                    r.encoder_file,
+                    r.encoder_bytes,
+                    r.parity.as_ref().map_or(String::new(), |p| format!(
+                        "; tract vs libtorch: {:.3} % identical indices over {} codes of {} frames",
+                        p.identical_share * 100.0,
+                        p.indices,
+                        p.frames
+                    ))
                 )
             })
         }
@@ -191,6 +222,7 @@ fn main() -> Result<()> {
             dump,
             codec,
             jpeg_quality,
+            learned,
             frames,
             out,
             no_loop_closure,
@@ -202,7 +234,8 @@ fn main() -> Result<()> {
                 icp_refine,
                 ..TrackerConfig::default()
             };
-            let report = track_dump(&dump, codec, jpeg_quality, frames, &out, !json, cfg)
+            let report = ColourPath::new(codec, jpeg_quality, &learned)
+                .and_then(|colour| track_dump(&dump, codec, colour, frames, &out, !json, cfg))
                 .with_context(|| format!("tracking {}", dump.display()))?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);

@@ -49,8 +49,13 @@ fn pseudo_labels_agree_with_the_simulator() {
     let report: serde_json::Value = serde_json::from_slice(&res.stdout).expect("JSON");
     assert_eq!(report["frames"], 40);
     let up = report["scene"]["up"].as_array().expect("up");
-    assert!(up[2].as_f64().unwrap_or(0.0) > 0.99, "sim world is z up: {up:?}");
-    let floor = report["scene"]["floor_height"].as_f64().expect("floor found");
+    assert!(
+        up[2].as_f64().unwrap_or(0.0) > 0.99,
+        "sim world is z up: {up:?}"
+    );
+    let floor = report["scene"]["floor_height"]
+        .as_f64()
+        .expect("floor found");
     assert!(floor.abs() < 0.03, "floor at {floor}");
     for a in report["agreement"].as_array().expect("agreement") {
         let (class, precision) = (&a["class"], a["precision"].as_f64().unwrap_or(0.0));
@@ -64,7 +69,14 @@ fn pseudo_labels_agree_with_the_simulator() {
         }
     }
     // A labelled dump that train-seg reads: labels, classes, depth, poses.
-    for f in ["label.txt", "classes.txt", "rgb.txt", "depth.txt", "groundtruth.txt", "preview.png"] {
+    for f in [
+        "label.txt",
+        "classes.txt",
+        "rgb.txt",
+        "depth.txt",
+        "groundtruth.txt",
+        "preview.png",
+    ] {
         assert!(out.join(f).is_file(), "{f}");
     }
     // The output is not overwritten without --force.

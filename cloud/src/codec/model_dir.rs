@@ -44,7 +44,12 @@ impl CodecModel {
         let manifest = ModelManifest::load(&dir.join(MANIFEST_FILE)).map_err(|e| err(dir, e))?;
         let details: CodecDetails = serde_json::to_value(&manifest.details)
             .and_then(serde_json::from_value)
-            .map_err(|e| err(&dir.join(MANIFEST_FILE), format!("not a codec manifest: {e}")))?;
+            .map_err(|e| {
+                err(
+                    &dir.join(MANIFEST_FILE),
+                    format!("not a codec manifest: {e}"),
+                )
+            })?;
         details
             .config
             .validate()
@@ -82,27 +87,31 @@ impl CodecModel {
     }
 }
 
-/// Writes the weights and the manifest (the encoder file must already be in `dir`).
-pub fn write_model_dir(
-    dir: &Path,
-    vs: &tch::nn::VarStore,
-    config: CodecConfig,
-    encoder_file: &str,
-    id_prefix: &str,
-    extra: serde_json::Map<String, serde_json::Value>,
-) -> CloudResult<ModelManifest> {
+/// Saves the model's libtorch weights into `dir`.
+pub fn save_weights(dir: &Path, vs: &tch::nn::VarStore) -> CloudResult<()> {
     std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
     let weights = dir.join(WEIGHTS_FILE);
-    vs.save(&weights).map_err(|e| err(&weights, e))?;
+    vs.save(&weights).map_err(|e| err(&weights, e))
+}
+
+/// Writes the manifest for the weights and the encoder file already in `dir`.
+pub fn write_manifest(
+    dir: &Path,
+    config: CodecConfig,
+    encoder_file: &str,
+    architecture: &str,
+    extra: serde_json::Map<String, serde_json::Value>,
+) -> CloudResult<ModelManifest> {
+    let weights = dir.join(WEIGHTS_FILE);
     let bytes = std::fs::read(&weights).map_err(|e| err(&weights, e))?;
     let enc_path = dir.join(encoder_file);
     let enc = std::fs::read(&enc_path).map_err(|e| err(&enc_path, e))?;
     // Both halves make the model: a decoder trained further is another model.
     let both = sha256_hex(format!("{}{}", sha256_hex(&enc), sha256_hex(&bytes)).as_bytes());
-    let model_id = format!("{id_prefix}-{}", &both[..8]);
+    let model_id = format!("{architecture}-{}", &both[..8]);
     let mut manifest = ModelManifest::describe(&model_id, encoder_file, &enc);
     let details = CodecDetails {
-        architecture: id_prefix.into(),
+        architecture: architecture.into(),
         config,
         weights_file: WEIGHTS_FILE.into(),
         weights_sha256: sha256_hex(&bytes),

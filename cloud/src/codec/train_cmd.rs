@@ -10,7 +10,8 @@ use semlink_nn::codec::train::{evaluate, train, CodecTrainConfig};
 use semlink_nn::codec::{CodecConfig, CodecKind, CodecNet};
 use serde::Serialize;
 
-use super::model_dir::{write_model_dir, WEIGHTS_FILE};
+use super::export::edge_onnx;
+use super::model_dir::{save_weights, write_manifest, ENCODER_FILE, WEIGHTS_FILE};
 use crate::{CloudError, CloudResult};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -85,7 +86,10 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
     let internal = CloudError::Internal;
     for d in &args.data {
         let canon = d.canonicalize().unwrap_or_else(|_| d.clone());
-        if canon.to_string_lossy().contains(TEST_SET) {
+        if [d, &canon]
+            .iter()
+            .any(|p| p.to_string_lossy().contains(TEST_SET))
+        {
             return Err(internal(format!(
                 "{}: {TEST_SET} is the test set; it is never trained on",
                 d.display()
@@ -154,7 +158,14 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
     };
     let started = std::time::Instant::now();
     let training = bar("iterations");
-    let (vs, net, curve) = train(&train_set, &val_set, &cfg, &args.out, args.resume, &training)?;
+    let (vs, net, curve) = train(
+        &train_set,
+        &val_set,
+        &cfg,
+        &args.out,
+        args.resume,
+        &training,
+    )?;
     training.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
 
@@ -169,15 +180,25 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         }
         val_psnr.insert(format!("{path:?}").to_lowercase(), by_snr.into());
     }
-    let (encoder_file, id_prefix) = match (model.kind, model.attention) {
-        (CodecKind::Semantic, true) => (WEIGHTS_FILE, "semvq"),
-        (CodecKind::Semantic, false) => (WEIGHTS_FILE, "semvq-noatt"),
-        (CodecKind::VqVae, _) => (WEIGHTS_FILE, "vqvae"),
-        (CodecKind::DeepJscc, _) => (WEIGHTS_FILE, "deepjscc"),
+    let architecture = match (model.kind, model.attention) {
+        (CodecKind::Semantic, true) => "semvq",
+        (CodecKind::Semantic, false) => "semvq-noatt",
+        (CodecKind::VqVae, _) => "vqvae",
+        (CodecKind::DeepJscc, _) => "deepjscc",
     };
-    // The weights must exist before the manifest hashes the encoder file.
-    vs.save(args.model_out.join(WEIGHTS_FILE))
-        .map_err(|e| internal(format!("saving weights: {e}")))?;
+    save_weights(&args.model_out, &vs)?;
+    // VQ models' edge half goes to the robot as ONNX; Deep-JSCC runs only in the
+    // evaluation harness, its weights standing for the encoder file.
+    let encoder_file = match &net {
+        CodecNet::Vq(m) => {
+            let onnx = edge_onnx(m)?;
+            let path = args.model_out.join(ENCODER_FILE);
+            std::fs::write(&path, onnx)
+                .map_err(|e| internal(format!("{}: {e}", path.display())))?;
+            ENCODER_FILE
+        }
+        CodecNet::DeepJscc(_) => WEIGHTS_FILE,
+    };
     let mut extra = serde_json::Map::new();
     extra.insert(
         "training".into(),
@@ -198,7 +219,7 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         "held_out".into(),
         serde_json::json!({ "psnr_db": val_psnr.clone(), "codebook_usage": usage }),
     );
-    let manifest = write_model_dir(&args.model_out, &vs, model, encoder_file, id_prefix, extra)?;
+    let manifest = write_manifest(&args.model_out, model, encoder_file, architecture, extra)?;
     Ok(TrainCodecReport {
         model_id: manifest.model_id,
         model_dir: args.model_out.display().to_string(),

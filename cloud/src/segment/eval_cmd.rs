@@ -8,7 +8,7 @@ use semlink_nn::segment::{ConfusionMatrix, SegmentationReport};
 use semlink_rgbd::tum::TumDump;
 
 use super::SegmenterChoice;
-use crate::pipeline::replay::{frame_bar, percentile, ColourPath, TrackCodec};
+use crate::pipeline::replay::{frame_bar, percentile, ColourPath, LearnedArgs, TrackCodec};
 use crate::{CloudError, CloudResult};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -22,6 +22,8 @@ pub struct EvalSegArgs {
     pub codec: TrackCodec,
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,
+    #[command(flatten)]
+    pub learned: LearnedArgs,
     #[arg(long)]
     pub json: bool,
 }
@@ -42,7 +44,7 @@ pub fn eval_seg(args: &EvalSegArgs, progress: bool) -> CloudResult<EvalSegReport
         let dump = TumDump::open(dir)?;
         let labels = label_index(dir)?;
         let scale = dump.intrinsics().map_or(5000.0, |k| k.depth_scale as f32);
-        let mut colour = ColourPath::new(args.codec, args.jpeg_quality)?;
+        let mut colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned)?;
         let bar = frame_bar(progress, dump.len(), "segmented");
         for i in 0..dump.len() {
             let mut frame = dump.load(i)?;

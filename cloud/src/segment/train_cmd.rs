@@ -116,7 +116,10 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
         Some(dir) => {
             let m = SegModelManifest::read(dir)?;
             if m.config.width != args.width
-                || m.classes.iter().map(|c| &c.name).ne(train_set.classes.iter().map(|c| &c.name))
+                || m.classes
+                    .iter()
+                    .map(|c| &c.name)
+                    .ne(train_set.classes.iter().map(|c| &c.name))
             {
                 return Err(CloudError::Internal(format!(
                     "--init {}: its width {} / classes differ from --width {} and the data's classes",
@@ -138,14 +141,7 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
     };
     let started = std::time::Instant::now();
     let training = bar(args.iterations as u64, "iterations");
-    let (vs, net, curve) = train(
-        &train_set,
-        &val_set,
-        &cfg,
-        &args.out,
-        start_from,
-        &training,
-    )?;
+    let (vs, net, curve) = train(&train_set, &val_set, &cfg, &args.out, start_from, &training)?;
     training.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let evaluation = evaluate(&net, &val_set, cfg.batch)?.report(&train_set.classes);

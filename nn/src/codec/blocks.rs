@@ -113,7 +113,8 @@ impl ResidualUp {
         Self {
             main1: ConvTBn::new(&p / "main1", c_in, c_out, 3, up),
             main2: ConvBn::new(&p / "main2", c_out, c_out, 3, 1),
-            shortcut: (up || c_in != c_out).then(|| ConvTBn::new(&p / "shortcut", c_in, c_out, 1, up)),
+            shortcut: (up || c_in != c_out)
+                .then(|| ConvTBn::new(&p / "shortcut", c_in, c_out, 1, up)),
         }
     }
 

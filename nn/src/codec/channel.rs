@@ -38,6 +38,16 @@ pub fn bpsk_ber(snr_db: f64) -> f64 {
     0.5 * libm::erfc(10f64.powf(snr_db / 10.0).sqrt())
 }
 
+/// [`bpsk_ber`] per element of a `[B]` SNR tensor.
+pub fn bpsk_ber_tensor(snr_db: &Tensor) -> Tensor {
+    (Tensor::from(10.0f64)
+        .to_kind(Kind::Float)
+        .pow(&(snr_db.to_kind(Kind::Float) / 10.0)))
+    .sqrt()
+    .erfc()
+        * 0.5
+}
+
 /// Flips each bit of `data` independently with probability `ber`.
 pub fn flip_bits(data: &mut [u8], ber: f64, rng: &mut impl Rng) -> usize {
     if ber <= 0.0 {
@@ -47,11 +57,16 @@ pub fn flip_bits(data: &mut [u8], ber: f64, rng: &mut impl Rng) -> usize {
     if ber < 0.01 {
         // Geometric gaps between flips: O(flips), not O(bits), at realistic BERs.
         let total = data.len() as u64 * 8;
-        let ln_q = (1.0 - ber).ln();
+        // ln(1 − ber) without losing a tiny ber to rounding (BER at 20 dB is ~1e-45).
+        let ln_q = (-ber).ln_1p();
         let mut pos: u64 = 0;
         loop {
             let u: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
-            pos += (u.ln() / ln_q).floor() as u64;
+            let gap = (u.ln() / ln_q).floor();
+            if !gap.is_finite() || gap >= (total - pos) as f64 {
+                break;
+            }
+            pos += gap as u64;
             if pos >= total {
                 break;
             }
@@ -72,21 +87,21 @@ pub fn flip_bits(data: &mut [u8], ber: f64, rng: &mut impl Rng) -> usize {
     flips
 }
 
-/// Index tensor (int64, values < 2^bits) with each of its `bits` bits flipped with
-/// probability `ber`; flipped values ≥ `k` wrap modulo `k` (the cloud would do the same
-/// with a received index out of range).
-pub fn flip_index_bits(indices: &Tensor, bits: u32, k: i64, ber: f64) -> Tensor {
-    if ber <= 0.0 {
-        return indices.shallow_clone();
-    }
+/// Index tensor `[B, ...]` (int64, values < 2^bits) with each of its `bits` bits flipped
+/// with probability `ber[b]` (`[B]`, one BER per sample); flipped values ≥ `k` wrap
+/// modulo `k` (the cloud would do the same with a received index out of range).
+pub fn flip_index_bits(indices: &Tensor, bits: u32, k: i64, ber: &Tensor) -> Tensor {
+    let mut shape = vec![indices.size()[0]];
+    shape.extend(std::iter::repeat_n(1, indices.dim() - 1));
+    let ber = ber.to_kind(Kind::Float).reshape(&shape[..]);
     let mut mask = indices.zeros_like();
     for b in 0..bits {
         let flip = indices
             .to_kind(Kind::Float)
             .rand_like()
-            .lt(ber)
+            .lt_tensor(&ber)
             .to_kind(Kind::Int64);
-        mask = mask + flip * (1i64 << b);
+        mask += flip * (1i64 << b);
     }
     indices.bitwise_xor_tensor(&mask).remainder(k)
 }
@@ -113,11 +128,16 @@ mod tests {
                 noise_power += (&y - &xn).square().mean(Kind::Float).double_value(&[]) / 10.0;
             }
             let measured = 10.0 * (1.0 / noise_power).log10();
-            assert!((measured - snr).abs() < 0.1, "asked {snr} dB, got {measured:.3}");
+            assert!(
+                (measured - snr).abs() < 0.1,
+                "asked {snr} dB, got {measured:.3}"
+            );
         }
         // Per-sample SNRs.
         let y = awgn(&xn, &Tensor::from_slice(&[0.0f32, 20.0, 0.0, 20.0]));
-        let n = (&y - &xn).square().mean_dim(&[1i64, 2, 3][..], false, Kind::Float);
+        let n = (&y - &xn)
+            .square()
+            .mean_dim(&[1i64, 2, 3][..], false, Kind::Float);
         let n = Vec::<f64>::try_from(n.to_kind(Kind::Double)).expect("vec");
         assert!(n[0] > 50.0 * n[1], "{n:?}");
     }
@@ -126,6 +146,24 @@ mod tests {
     fn ber_of_bpsk_and_measured_flips() {
         assert!((bpsk_ber(0.0) - 0.0786).abs() < 1e-3);
         assert!((bpsk_ber(10.0) - 3.87e-6).abs() < 1e-7);
+        let t = Vec::<f64>::try_from(
+            bpsk_ber_tensor(&Tensor::from_slice(&[0.0f32, 10.0])).to_kind(Kind::Double),
+        )
+        .expect("v");
+        assert!(
+            (t[0] - 0.0786).abs() < 1e-3 && (t[1] - 3.87e-6).abs() < 1e-7,
+            "{t:?}"
+        );
+        // No flips at all at 20 dB (BER ~1e-45), however many bits.
+        let mut clean = vec![0u8; 1 << 20];
+        assert_eq!(
+            flip_bits(
+                &mut clean,
+                bpsk_ber(20.0),
+                &mut rand::rngs::StdRng::seed_from_u64(2)
+            ),
+            0
+        );
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         for ber in [0.2, 0.0786, 1e-3] {
             let mut data = vec![0u8; 200_000];
@@ -136,8 +174,17 @@ mod tests {
             assert!((rate / ber - 1.0).abs() < 0.05, "ber {ber}: {rate}");
         }
         let idx = Tensor::from_slice(&[5i64; 100_000]);
-        let flipped = flip_index_bits(&idx, 8, 200, 0.05);
-        let changed = flipped.ne(5).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+        let flipped = flip_index_bits(
+            &idx.view([1000, 100]),
+            8,
+            200,
+            &Tensor::from_slice(&[0.05f32; 1000]),
+        );
+        let changed = flipped
+            .ne(5)
+            .to_kind(Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]);
         // P(any of 8 bits flips) = 1 - 0.95^8 = 0.337
         assert!((changed - 0.337).abs() < 0.01, "{changed}");
         assert!(flipped.max().int64_value(&[]) < 200);

@@ -28,7 +28,13 @@ impl DeepJscc {
             padding: 2,
             ..Default::default()
         };
-        let chans = [(3, c1, 2), (c1, c2, 2), (c2, c3, 2), (c3, c3, 2), (c3, cs, 1)];
+        let chans = [
+            (3, c1, 2),
+            (c1, c2, 2),
+            (c2, c3, 2),
+            (c3, c3, 2),
+            (c3, cs, 1),
+        ];
         let enc = chans
             .iter()
             .enumerate()
@@ -44,7 +50,13 @@ impl DeepJscc {
             output_padding: s - 1,
             ..Default::default()
         };
-        let back = [(cs, c3, 1), (c3, c3, 2), (c3, c2, 2), (c2, c1, 2), (c1, 3, 2)];
+        let back = [
+            (cs, c3, 1),
+            (c3, c3, 2),
+            (c3, c2, 2),
+            (c2, c1, 2),
+            (c1, 3, 2),
+        ];
         let dec = back
             .iter()
             .enumerate()
@@ -57,8 +69,8 @@ impl DeepJscc {
         Self { enc, dec }
     }
 
-    pub fn forward(&self, image: &Tensor, snr_db: &Tensor) -> Tensor {
-        let (h, w) = (image.size()[2], image.size()[3]);
+    /// Edge half: power-normalized channel symbols `[B, C, h, w]`.
+    pub fn encode(&self, image: &Tensor) -> Tensor {
         let mut x = image * 2.0 - 1.0;
         for (conv, a) in &self.enc {
             x = conv.forward(&x);
@@ -66,13 +78,23 @@ impl DeepJscc {
                 x = x.prelu(a);
             }
         }
-        let mut y = awgn(&normalize_power(&x), snr_db);
+        normalize_power(&x)
+    }
+
+    /// Cloud half: received symbols → image in [0, 1], cropped to `height` x `width`.
+    pub fn decode(&self, received: &Tensor, height: i64, width: i64) -> Tensor {
+        let mut y = received.shallow_clone();
         for (conv, a) in &self.dec {
             y = conv.forward(&y);
             if let Some(a) = a {
                 y = y.prelu(a);
             }
         }
-        y.sigmoid().narrow(2, 0, h).narrow(3, 0, w)
+        y.sigmoid().narrow(2, 0, height).narrow(3, 0, width)
+    }
+
+    pub fn forward(&self, image: &Tensor, snr_db: &Tensor) -> Tensor {
+        let (h, w) = (image.size()[2], image.size()[3]);
+        self.decode(&awgn(&self.encode(image), snr_db), h, w)
     }
 }

@@ -20,7 +20,10 @@ pub struct ImageSet {
 
 fn is_image(p: &Path) -> bool {
     matches!(
-        p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        p.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
         Some("jpg" | "jpeg" | "png")
     )
 }
@@ -54,7 +57,11 @@ impl ImageSet {
     }
 
     /// Loads `files`; images smaller than `min_side` are skipped (they cannot be cropped).
-    pub fn load(files: &[PathBuf], min_side: u32, progress: &indicatif::ProgressBar) -> NnResult<Self> {
+    pub fn load(
+        files: &[PathBuf],
+        min_side: u32,
+        progress: &indicatif::ProgressBar,
+    ) -> NnResult<Self> {
         let mut images = Vec::new();
         let mut kept = Vec::new();
         progress.set_length(files.len() as u64);

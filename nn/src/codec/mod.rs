@@ -10,6 +10,7 @@ pub mod deepjscc;
 pub mod images;
 pub mod model;
 pub mod net;
+pub mod quality;
 pub mod quantizer;
 pub mod train;
 

@@ -5,7 +5,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use super::blocks::{ConvBn, ConvTBn, ResidualDown, ResidualUp};
-use super::channel::{awgn, bpsk_ber, flip_index_bits, normalize_power};
+use super::channel::{awgn, bpsk_ber_tensor, flip_index_bits, normalize_power};
 use super::config::{CodecConfig, CodecKind};
 use super::quantizer::{Quantized, VectorQuantizer};
 
@@ -211,7 +211,13 @@ impl SemanticCodec {
     }
 
     /// Cloud half from received indices `[B, h, w]` (the wire's digital payload).
-    pub fn decode_indices(&self, indices: &Tensor, snr_db: &Tensor, height: i64, width: i64) -> Tensor {
+    pub fn decode_indices(
+        &self,
+        indices: &Tensor,
+        snr_db: &Tensor,
+        height: i64,
+        width: i64,
+    ) -> Tensor {
         let e = self.vq.lookup(indices);
         self.decode_embeddings(&e, snr_db, false, height, width)
     }
@@ -225,17 +231,19 @@ impl SemanticCodec {
             (Path::Analog, Some((enc, dec))) => {
                 let x = normalize_power(&enc.forward(&quantized.embeddings));
                 let y = dec.forward(&awgn(&x, snr_db));
-                channel_loss = Some((&y - quantized.embeddings.detach()).square().mean(Kind::Float));
+                channel_loss = Some(
+                    (&y - quantized.embeddings.detach())
+                        .square()
+                        .mean(Kind::Float),
+                );
                 y
             }
             (Path::Digital, _) => {
-                // One SNR per call on this path (a batch shares its channel).
-                let snr = snr_db.mean(Kind::Float).double_value(&[]);
                 let noisy = flip_index_bits(
                     &quantized.indices,
                     self.cfg.index_bits(),
                     self.cfg.codebook_size,
-                    bpsk_ber(snr),
+                    &bpsk_ber_tensor(snr_db),
                 );
                 let e = self.vq.lookup(&noisy);
                 // Straight-through: the encoder still learns from the decoder's loss.

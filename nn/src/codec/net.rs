@@ -10,7 +10,7 @@ use super::model::{Path, SemanticCodec};
 #[derive(Debug)]
 pub enum CodecNet {
     /// Ours, its no-attention ablation, and VQ-VAE.
-    Vq(SemanticCodec),
+    Vq(Box<SemanticCodec>),
     DeepJscc(DeepJscc),
 }
 
@@ -27,7 +27,7 @@ impl CodecNet {
     pub fn new(p: &nn::Path, cfg: CodecConfig) -> Self {
         match cfg.kind {
             CodecKind::DeepJscc => CodecNet::DeepJscc(DeepJscc::new(p, &cfg)),
-            _ => CodecNet::Vq(SemanticCodec::new(p, cfg)),
+            _ => CodecNet::Vq(Box::new(SemanticCodec::new(p, cfg))),
         }
     }
 
@@ -49,7 +49,13 @@ impl CodecNet {
         }
     }
 
-    pub fn reconstruct(&self, image: &Tensor, snr_db: &Tensor, path: Path, train: bool) -> Reconstruction {
+    pub fn reconstruct(
+        &self,
+        image: &Tensor,
+        snr_db: &Tensor,
+        path: Path,
+        train: bool,
+    ) -> Reconstruction {
         match self {
             CodecNet::Vq(m) => {
                 let out = m.forward(image, snr_db, path, train);

@@ -117,8 +117,13 @@ impl VectorQuantizer {
 
     /// Share of the K codes that `indices` use.
     pub fn usage(&self, indices: &Tensor) -> f64 {
-        let used = indices.flatten(0, -1).bincount::<Tensor>(None, self.k).gt(0);
-        used.to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
+        let used = indices
+            .flatten(0, -1)
+            .bincount::<Tensor>(None, self.k)
+            .gt(0);
+        used.to_kind(Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[])
     }
 }
 
@@ -139,7 +144,10 @@ mod tests {
             .view([1, 2, 1, 2])
             .set_requires_grad(true);
         let q = vq.forward(&z, false);
-        assert_eq!(Vec::<i64>::try_from(q.indices.flatten(0, -1)).expect("v"), [1, 3]);
+        assert_eq!(
+            Vec::<i64>::try_from(q.indices.flatten(0, -1)).expect("v"),
+            [1, 3]
+        );
         assert_eq!(q.embeddings.size(), [1, 2, 1, 2]);
         let e = Vec::<f32>::try_from(q.embeddings.flatten(0, -1)).expect("v");
         assert_eq!(e, [1.0, 1.0, 0.0, 1.0]);
@@ -159,8 +167,15 @@ mod tests {
             let _ = vq.forward(&data, true);
         }
         let q = vq.forward(&data, false);
-        let err = (q.embeddings - &data).square().mean(Kind::Float).double_value(&[]);
+        let err = (q.embeddings - &data)
+            .square()
+            .mean(Kind::Float)
+            .double_value(&[]);
         assert!(err < 0.01, "quantization error {err}");
-        assert!(vq.usage(&q.indices) > 0.5, "codes in use {}", vq.usage(&q.indices));
+        assert!(
+            vq.usage(&q.indices) > 0.5,
+            "codes in use {}",
+            vq.usage(&q.indices)
+        );
     }
 }

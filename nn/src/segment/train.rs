@@ -59,7 +59,6 @@ struct Checkpoint {
     config: TrainConfig,
 }
 
-
 /// Where training starts from.
 #[derive(Debug, Clone, Copy)]
 pub enum TrainStart<'a> {
@@ -314,7 +313,8 @@ mod tests {
         };
         let dir = tempfile::tempdir().expect("tempdir");
         let bar = indicatif::ProgressBar::hidden();
-        let (_, net, curve) = train(&set, &set, &cfg, dir.path(), TrainStart::Fresh, &bar).expect("train");
+        let (_, net, curve) =
+            train(&set, &set, &cfg, dir.path(), TrainStart::Fresh, &bar).expect("train");
         let first = curve.first().expect("curve").loss;
         let last = curve.last().expect("curve").loss;
         // The curve's loss is a running average, so it lags the model.
@@ -334,7 +334,8 @@ mod tests {
             iterations: 40,
             ..cfg
         };
-        let (_, _, more) = train(&set, &set, &longer, dir.path(), TrainStart::Resume, &bar).expect("resume");
+        let (_, _, more) =
+            train(&set, &set, &longer, dir.path(), TrainStart::Resume, &bar).expect("resume");
         assert_eq!(more.first().map(|p| p.iteration), Some(40));
     }
 }

@@ -91,12 +91,21 @@ fn erode(labels: &GrayImage) -> GrayImage {
             return image::Luma([c]);
         }
         let r = ERODE_PX;
-        let same = [(-r, 0), (r, 0), (0, -r), (0, r), (-r, -r), (r, r), (-r, r), (r, -r)]
-            .iter()
-            .all(|&(du, dv)| {
-                let (x, y) = (u as i32 + du, v as i32 + dv);
-                x >= 0 && y >= 0 && x < w && y < h && labels.get_pixel(x as u32, y as u32)[0] == c
-            });
+        let same = [
+            (-r, 0),
+            (r, 0),
+            (0, -r),
+            (0, r),
+            (-r, -r),
+            (r, r),
+            (-r, r),
+            (r, -r),
+        ]
+        .iter()
+        .all(|&(du, dv)| {
+            let (x, y) = (u as i32 + du, v as i32 + dv);
+            x >= 0 && y >= 0 && x < w && y < h && labels.get_pixel(x as u32, y as u32)[0] == c
+        });
         image::Luma([if same { c } else { UNLABELLED }])
     })
 }

@@ -201,11 +201,11 @@ pub fn pseudo_label(args: &PseudoLabelArgs, progress: bool) -> CloudResult<Pseud
                     FIT_STEP,
                     label::normal_reach(frame.width()),
                 )
-                    .into_iter()
-                    .map(|s| WorldSurfel {
-                        point: (pose * nalgebra::Point3::from(s.point)).coords,
-                        normal: pose.rotation * s.normal,
-                    }),
+                .into_iter()
+                .map(|s| WorldSurfel {
+                    point: (pose * nalgebra::Point3::from(s.point)).coords,
+                    normal: pose.rotation * s.normal,
+                }),
             );
         }
     }

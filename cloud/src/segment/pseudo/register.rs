@@ -45,7 +45,11 @@ fn gradient_magnitude(rgb: &RgbImage) -> GrayImage {
             let p = |x: u32, y: u32| grey.get_pixel(x, y)[0] as i32;
             let gx = p(u + 1, v) - p(u - 1, v);
             let gy = p(u, v + 1) - p(u, v - 1);
-            g.put_pixel(u, v, image::Luma([((gx.abs() + gy.abs()) / 2).min(255) as u8]));
+            g.put_pixel(
+                u,
+                v,
+                image::Luma([((gx.abs() + gy.abs()) / 2).min(255) as u8]),
+            );
         }
     }
     g
@@ -158,7 +162,10 @@ mod tests {
         est.add(&rgb, &depth);
         // An edge lies between two pixels: the shift is found to within one.
         let best = est.best();
-        assert!((best.dx - 5).abs() <= 1 && (best.dy - 3).abs() <= 1, "{best:?}");
+        assert!(
+            (best.dx - 5).abs() <= 1 && (best.dy - 3).abs() <= 1,
+            "{best:?}"
+        );
         let est_none = ShiftEstimator::default();
         assert_eq!(est_none.best(), PixelShift::default());
         let moved = shift_image(&depth, PixelShift { dx: 5, dy: 3 }, image::Luma([0]));

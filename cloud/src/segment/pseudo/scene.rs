@@ -256,19 +256,21 @@ fn fit_walls(
         if count < min_inliers {
             break;
         }
-        let (inliers, rest): (Vec<WorldSurfel>, Vec<WorldSurfel>) = remaining
-            .iter()
-            .partition(|s| is_on(s, &n, d, cos_normal));
+        let (inliers, rest): (Vec<WorldSurfel>, Vec<WorldSurfel>) =
+            remaining.iter().partition(|s| is_on(s, &n, d, cos_normal));
         remaining = rest;
         let heights = inliers.iter().map(|s| s.point.dot(up));
         let (lo, hi) = heights.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), h| {
             (lo.min(h), hi.max(h))
         });
-        let behind = all
-            .iter()
-            .filter(|s| n.dot(&s.point) - d < -0.10)
-            .count();
-        tracing::debug!(count, height = hi - lo, behind, all = all.len(), "wall candidate");
+        let behind = all.iter().filter(|s| n.dot(&s.point) - d < -0.10).count();
+        tracing::debug!(
+            count,
+            height = hi - lo,
+            behind,
+            all = all.len(),
+            "wall candidate"
+        );
         if hi - lo >= WALL_MIN_HEIGHT_M && (behind as f64) < WALL_MAX_BEHIND * all.len() as f64 {
             walls.push(WallPlane {
                 normal: n.into(),
@@ -316,7 +318,10 @@ mod tests {
         }
         for i in 0..10 {
             for j in 0..10 {
-                push([1.5 + i as f64 * 0.1, 1.0 + j as f64 * 0.1, 0.75], [0.0, 0.0, 1.0]);
+                push(
+                    [1.5 + i as f64 * 0.1, 1.0 + j as f64 * 0.1, 0.75],
+                    [0.0, 0.0, 1.0],
+                );
             }
         }
         s
@@ -326,7 +331,11 @@ mod tests {
     fn finds_the_floor_the_table_and_the_walls() {
         let cams = vec![Vector3::new(2.0, 1.5, 1.4)];
         let g = fit_scene(&room(), Vector3::new(0.1, 0.0, 1.0), &cams, 7);
-        assert!((Vector3::from(g.up) - Vector3::z()).norm() < 1e-6, "{:?}", g.up);
+        assert!(
+            (Vector3::from(g.up) - Vector3::z()).norm() < 1e-6,
+            "{:?}",
+            g.up
+        );
         let f = g.floor_height.expect("floor");
         assert!(f.abs() < 0.01, "{f}");
         assert_eq!(g.table_heights.len(), 1, "{:?}", g.table_heights);

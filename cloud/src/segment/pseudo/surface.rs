@@ -113,7 +113,9 @@ mod tests {
         let s = surfels(&depth, &k, 1, 2);
         // Reach 2: a normal at u needs u-2, u, u+2; the hole at 10 rules out 8, 10 and 12,
         // the step between 31 and 32 rules out 30..=33.
-        assert!(s.iter().all(|x| !(30..=33).contains(&x.u) && ![8, 10, 12].contains(&x.u)));
+        assert!(s
+            .iter()
+            .all(|x| !(30..=33).contains(&x.u) && ![8, 10, 12].contains(&x.u)));
         assert!(s.iter().any(|x| x.u == 9) && s.iter().any(|x| x.u == 34));
     }
 }

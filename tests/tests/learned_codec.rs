@@ -1,0 +1,332 @@
+//! The learned colour codec end to end, with the shipped model (`models/codec/<id>/`, or
+//! the model directories under `$SEMLINK_CODEC_MODELS`): the edge fetches the encoder
+//! from `semlink-cloud serve --models`, streams codeword grids, and the cloud decodes
+//! them (PSNR against the original, depth bit-exact); hellos and frames that name
+//! another model or hash are refused; `semlink-cloud track --codec learned` tracks the
+//! fixture through both halves. Without a model every test prints `SKIPPED`.
+
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{bin, edge, fixture, token_file, Cloud, TOKEN};
+use semlink_proto::codewords::{bits_for, CodewordGrid};
+use semlink_proto::manifest::{hex_to_bytes, ModelManifest};
+use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, uplink_message};
+use semlink_rgbd::quality::psnr_db;
+use semlink_rgbd::tum::TumDump;
+
+/// A servable VQ model: its directory (named by its id) and manifest.
+struct Model {
+    root: PathBuf,
+    dir: PathBuf,
+    manifest: ModelManifest,
+}
+
+impl Model {
+    fn config(&self, key: &str) -> i64 {
+        self.manifest.details["config"][key].as_i64().unwrap()
+    }
+
+    fn sha256(&self) -> Vec<u8> {
+        hex_to_bytes(&self.manifest.encoder_sha256).unwrap()
+    }
+}
+
+/// The first model directory (by name) that a VQ codec's cloud half can serve.
+fn shipped_model() -> Option<Model> {
+    let root = std::env::var_os("SEMLINK_CODEC_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| common::repo_root().join("models/codec"));
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&root)
+        .map(|rd| rd.filter_map(Result::ok).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    dirs.sort();
+    let found = dirs.into_iter().find_map(|dir| {
+        let manifest = ModelManifest::load(&dir.join("manifest.json")).ok()?;
+        let vq = manifest.details.get("config")?.get("kind")?.as_str()? != "deep-jscc";
+        let named = dir.file_name()?.to_str()? == manifest.model_id;
+        (vq && named && dir.join(&manifest.encoder_file).is_file()).then(|| Model {
+            root: root.clone(),
+            dir,
+            manifest,
+        })
+    });
+    if found.is_none() {
+        eprintln!(
+            "SKIPPED: no shipped codec model (no VQ model directory under {})",
+            root.display()
+        );
+    }
+    found
+}
+
+fn path_str(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+#[test]
+fn learned_frames_stream_and_arrive_decoded() {
+    let Some(model) = shipped_model() else {
+        return;
+    };
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start_with(work.path(), &["--models", path_str(&model.root)]);
+    let source = TumDump::open(fixture()).unwrap();
+    let cache = work.path().join("edge-models");
+    let out = edge(&[
+        "stream",
+        "--dump",
+        path_str(&fixture()),
+        "--cloud",
+        &cloud.url(),
+        "--token-file",
+        path_str(&token_file(work.path())),
+        "--codec",
+        "learned",
+        "--model",
+        &model.manifest.model_id,
+        "--model-cache",
+        path_str(&cache),
+        "--snr-db",
+        "20",
+        "--pace",
+        "fast",
+        "--run-id",
+        "1",
+        "--json",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "edge failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert_eq!(summary["frames_acked"], source.len() as u64, "{summary}");
+    assert_eq!(summary["frames_rejected"], 0, "{summary}");
+
+    let received = TumDump::open(cloud.out.join("robot/run-1")).expect("cloud dump re-reads");
+    assert_eq!(received.len(), source.len(), "every frame arrived");
+    assert_eq!(received.associated_stamps(), source.associated_stamps());
+    let mut psnrs = Vec::new();
+    for i in 0..source.len() {
+        let (a, b) = (source.load(i).unwrap(), received.load(i).unwrap());
+        assert!(a.depth == b.depth, "frame {i}: depth not bit-identical");
+        let p = psnr_db(&a.rgb, &b.rgb).unwrap();
+        println!("frame {i} learned ({}) PSNR {p:.2} dB", model.manifest.model_id);
+        psnrs.push(p);
+    }
+    let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
+    let min = psnrs.iter().copied().fold(f64::INFINITY, f64::min);
+    println!(
+        "learned codec {} through serve at 20 dB: PSNR mean {mean:.2} dB, min {min:.2} dB over {} frames, {} colour bytes",
+        model.manifest.model_id,
+        psnrs.len(),
+        summary["color_bytes"]
+    );
+    assert!(min > 15.0, "PSNR {min:.2} dB");
+    let sessions = cloud.http_get("/sessions").unwrap();
+    assert!(sessions.contains("\"frames_ok\":5"), "{sessions}");
+}
+
+fn hello(model: &Model, model_id: &str, sha256: Vec<u8>) -> pb::SessionHello {
+    pb::SessionHello {
+        robot_id: "probe".into(),
+        color_codec: pb::ColorCodec::LearnedVq as i32,
+        depth_codec: pb::DepthCodec::Raw as i32,
+        model_id: model_id.into(),
+        model_sha256: sha256,
+        width: 64,
+        height: 48,
+        run_id: 7,
+        ..Default::default()
+    }
+}
+
+/// A 64x48 frame whose colour is the grid of all-zero indices for `model`.
+fn frame(model: &Model, sequence: u64, model_id: &str) -> pb::Frame {
+    let steps = model.config("downsample").ilog2();
+    let (mut gw, mut gh) = (64u16, 48u16);
+    for _ in 0..steps {
+        (gw, gh) = (gw.div_ceil(2), gh.div_ceil(2));
+    }
+    let bits = bits_for(model.config("codebook_size") as usize);
+    let grid = CodewordGrid::new(gw, gh, bits, vec![0; usize::from(gw) * usize::from(gh)]);
+    pb::Frame {
+        header: Some(pb::FrameHeader {
+            sequence,
+            rgb_stamp_ns: sequence * 33_000_000,
+            depth_stamp_ns: sequence * 33_000_000,
+            intrinsics: Some(pb::CameraIntrinsics::from(
+                &semlink_proto::Intrinsics::tum_freiburg1(),
+            )),
+            color_codec: pb::ColorCodec::LearnedVq as i32,
+            model_id: model_id.into(),
+            model_sha256: model.sha256(),
+            snr_db: 20.0,
+            width: 64,
+            height: 48,
+            ..Default::default()
+        }),
+        color: Some(pb::ColorPayload {
+            codec: pb::ColorCodec::LearnedVq as i32,
+            data: grid.unwrap().pack(),
+        }),
+        depth: Some(pb::DepthPayload {
+            codec: pb::DepthCodec::Raw as i32,
+            width: 64,
+            height: 48,
+            data: vec![1; 2 * 64 * 48],
+        }),
+    }
+}
+
+fn up(msg: uplink_message::Msg) -> pb::UplinkMessage {
+    pb::UplinkMessage { msg: Some(msg) }
+}
+
+async fn open(
+    cloud: &Cloud,
+    messages: Vec<pb::UplinkMessage>,
+) -> Result<tonic::Streaming<pb::DownlinkMessage>, tonic::Status> {
+    let channel = tonic::transport::Endpoint::from_shared(cloud.url())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut req = tonic::Request::new(tokio_stream::iter(messages));
+    req.metadata_mut()
+        .insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    UplinkClient::new(channel)
+        .stream(req)
+        .await
+        .map(tonic::Response::into_inner)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mismatched_models_are_refused_and_bad_frames_rejected() {
+    let Some(model) = shipped_model() else {
+        return;
+    };
+    let work = tempfile::tempdir().unwrap();
+    let mut cloud = Cloud::start_with(work.path(), &["--models", path_str(&model.root)]);
+    let id = model.manifest.model_id.clone();
+
+    // A hello whose hash is not the manifest's: refused, naming the model and both hashes.
+    let mut wrong = model.sha256();
+    wrong[0] ^= 0xff;
+    let err = open(&cloud, vec![up(uplink_message::Msg::Hello(hello(&model, &id, wrong)))])
+        .await
+        .expect_err("hash mismatch refused");
+    assert_eq!(err.code(), tonic::Code::FailedPrecondition, "{err:?}");
+    assert!(
+        err.message().contains(&id) && err.message().contains(&model.manifest.encoder_sha256),
+        "{err:?}"
+    );
+    // An id this cloud does not have.
+    let err = open(
+        &cloud,
+        vec![up(uplink_message::Msg::Hello(hello(&model, "vq-elsewhere", model.sha256())))],
+    )
+    .await
+    .expect_err("unknown model refused");
+    assert!(
+        err.message().contains("vq-elsewhere") && err.message().contains("not known"),
+        "{err:?}"
+    );
+    cloud.assert_alive();
+
+    // The right model: a frame naming another model, a truncated payload and a frame
+    // with a wrong grid are rejected with their reason; a good one is decoded.
+    let mut truncated = frame(&model, 2, &id);
+    if let Some(c) = truncated.color.as_mut() {
+        c.data.pop();
+    }
+    let mut wrong_grid = frame(&model, 3, &id);
+    if let Some(c) = wrong_grid.color.as_mut() {
+        let bits = bits_for(model.config("codebook_size") as usize);
+        c.data = CodewordGrid::new(1, 1, bits, vec![0]).unwrap().pack();
+    }
+    let messages = vec![
+        up(uplink_message::Msg::Hello(hello(&model, &id, model.sha256()))),
+        up(uplink_message::Msg::Frame(frame(&model, 1, "vq-other"))),
+        up(uplink_message::Msg::Frame(truncated)),
+        up(uplink_message::Msg::Frame(wrong_grid)),
+        up(uplink_message::Msg::Frame(frame(&model, 4, &id))),
+    ];
+    let mut inbound = open(&cloud, messages).await.expect("accepted");
+    let mut acks = Vec::new();
+    while let Some(m) = inbound.message().await.unwrap() {
+        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
+            acks.push(a);
+        }
+    }
+    assert_eq!(acks.len(), 4, "{acks:?}");
+    let rejected = pb::AckStatus::Rejected as i32;
+    assert_eq!(acks[0].status, rejected);
+    assert!(
+        acks[0].detail.contains("vq-other") && acks[0].detail.contains(&id),
+        "{}",
+        acks[0].detail
+    );
+    assert_eq!(acks[1].status, rejected);
+    assert!(acks[1].detail.contains("truncated"), "{}", acks[1].detail);
+    assert_eq!(acks[2].status, rejected);
+    assert!(acks[2].detail.contains("1x1"), "{}", acks[2].detail);
+    assert_eq!(acks[3].status, pb::AckStatus::Ok as i32, "{:?}", acks[3]);
+    cloud.assert_alive();
+}
+
+#[test]
+fn track_learned_writes_a_trajectory() {
+    let Some(model) = shipped_model() else {
+        return;
+    };
+    let work = tempfile::tempdir().unwrap();
+    let traj = work.path().join("traj.txt");
+    let res = Command::new(bin("semlink-cloud"))
+        .args(["track", "--json", "--codec", "learned", "--snr-db", "20"])
+        .arg("--codec-model")
+        .arg(&model.dir)
+        .arg("--dump")
+        .arg(fixture())
+        .arg("--out")
+        .arg(&traj)
+        .output()
+        .expect("run semlink-cloud track");
+    assert!(
+        res.status.success(),
+        "track failed: {}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&res.stdout).expect("track JSON");
+    println!("{report}");
+    assert_eq!(report["codec"], "learned");
+    assert_eq!(report["frames"], 5, "{report}");
+    let poses = std::fs::read_to_string(&traj).unwrap();
+    let poses = poses
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .count();
+    assert!(poses >= 2, "{poses} poses in the trajectory: {report}");
+}
+
+#[test]
+fn track_learned_without_a_model_says_so() {
+    let work = tempfile::tempdir().unwrap();
+    let res = Command::new(bin("semlink-cloud"))
+        .args(["track", "--codec", "learned", "--dump"])
+        .arg(fixture())
+        .arg("--out")
+        .arg(work.path().join("traj.txt"))
+        // No models/codec here.
+        .current_dir(work.path())
+        .output()
+        .expect("run semlink-cloud track");
+    assert!(!res.status.success());
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        stderr.contains("models/codec") && stderr.contains("--codec-model"),
+        "{stderr}"
+    );
+}
