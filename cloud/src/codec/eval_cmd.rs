@@ -63,6 +63,18 @@ pub struct RdPoint {
 }
 
 #[derive(Debug, Clone, Serialize)]
+pub struct PointRatio {
+    pub label: String,
+    pub psnr_db: f64,
+    pub bytes_per_frame: f64,
+    /// JPEG bytes ÷ ours at this PSNR, when JPEG's measured qualities reach it.
+    pub ratio: Option<f64>,
+    /// JPEG's smallest file (its lowest quality, at a higher PSNR than ours when `ratio`
+    /// is missing) ÷ ours.
+    pub smallest_jpeg_ratio: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
 pub struct Timing {
     pub size: String,
     /// Edge encode (tract, 1 thread; libtorch 1 thread for Deep-JSCC).
@@ -85,6 +97,8 @@ pub struct EvalReport {
     pub jpeg_bytes_ratio_at_equal_psnr: Option<f64>,
     /// Where the ratio was taken: our point and the JPEG bytes there.
     pub ratio_at: Option<(RdPoint, f64)>,
+    /// Every operating point of ours against JPEG.
+    pub jpeg_ratio_per_point: Vec<PointRatio>,
     pub encode_ms_640x480: BTreeMap<String, f64>,
     pub time_vs_size: BTreeMap<String, Vec<Timing>>,
     /// Share of the K codes used on the test frames, per VQ model.
@@ -372,6 +386,25 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         .as_ref()
         .zip(jpeg_at)
         .map(|(b, j)| j / b.bytes_per_frame);
+    let jpeg_points = rd.get("jpeg").cloned().unwrap_or_default();
+    let smallest_jpeg = jpeg_points
+        .iter()
+        .map(|p| p.bytes_per_frame)
+        .fold(f64::INFINITY, f64::min);
+    let per_point = rd
+        .get("ours")
+        .map(|v| {
+            v.iter()
+                .map(|p| PointRatio {
+                    label: p.label.clone(),
+                    psnr_db: p.psnr_db,
+                    bytes_per_frame: p.bytes_per_frame,
+                    ratio: jpeg_bytes_at(&jpeg_points, p.psnr_db).map(|j| j / p.bytes_per_frame),
+                    smallest_jpeg_ratio: smallest_jpeg / p.bytes_per_frame,
+                })
+                .collect()
+        })
+        .unwrap_or_default();
 
     // 3. Time vs image size.
     let mut timing: BTreeMap<String, Vec<Timing>> = BTreeMap::new();
@@ -476,6 +509,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         rd,
         jpeg_bytes_ratio_at_equal_psnr: ratio,
         ratio_at: best.zip(jpeg_at),
+        jpeg_ratio_per_point: per_point,
         encode_ms_640x480,
         time_vs_size: timing,
         codebook_usage: usage,
@@ -619,6 +653,16 @@ impl EvalReport {
                 p.psnr_db, p.label, p.bytes_per_frame
             )),
             _ => s.push_str("JPEG bytes at our PSNR: outside JPEG's measured range (see rd)\n"),
+        }
+        for p in &self.jpeg_ratio_per_point {
+            s.push_str(&format!(
+                "  {:<22} {:.2} dB, {:.0} bytes: JPEG at equal PSNR {}, JPEG's smallest file {:.1}x\n",
+                p.label,
+                p.psnr_db,
+                p.bytes_per_frame,
+                p.ratio.map_or("below JPEG's range".into(), |r| format!("{r:.1}x")),
+                p.smallest_jpeg_ratio
+            ));
         }
         s.push_str("\ntime per frame: encode (edge, 1 thread) / decode (cloud, 1 thread) ms, bits; end-to-end ms at link Mbit/s\n");
         for (m, ts) in &self.time_vs_size {

@@ -43,7 +43,7 @@ pub struct TrainCodecArgs {
     #[arg(long, default_value_t = 16)]
     pub downsample: i64,
     /// Channels after conv1, conv2, the first residual block.
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [16, 32, 64])]
+    #[arg(long, value_delimiter = ',', default_values_t = [16, 32, 64])]
     pub widths: Vec<i64>,
     /// Real channel symbols per code position (analog path).
     #[arg(long, default_value_t = 8)]
