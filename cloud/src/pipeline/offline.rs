@@ -8,8 +8,8 @@ use serde::Serialize;
 use semlink_rgbd::tum::TumDump;
 
 use super::localize::{spawn, LocalizerEvent, LocalizerInput};
-pub use super::replay::TrackCodec;
-use super::replay::{frame_bar, percentile, spawn_decoder, ColourPath};
+use super::replay::{frame_bar, percentile, spawn_decoder};
+pub use super::replay::{ColourPath, TrackCodec};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::tracker::{LostFrame, TrackState, TrackerConfig};
 use crate::localize::trajectory::{write_tum, StampedPose};
@@ -38,7 +38,7 @@ pub struct TrackReport {
 pub fn track_dump(
     dir: &Path,
     codec: TrackCodec,
-    jpeg_quality: u8,
+    colour: ColourPath,
     limit: Option<usize>,
     out: &Path,
     progress: bool,
@@ -48,7 +48,6 @@ pub fn track_dump(
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
         CloudError::Internal(format!("{}: no camera.txt / intrinsics", dir.display()))
     })?;
-    let colour = ColourPath::new(codec, jpeg_quality)?;
     let n = limit.unwrap_or(dump.len()).min(dump.len());
     let groundtruth: Option<Vec<StampedPose>> = dump
         .groundtruth()

@@ -1,11 +1,14 @@
 //! A recorded dump replayed as the cloud would receive it: read, colour through a codec,
 //! handed to the pipeline's stages by a decode thread.
 
+use std::path::{Path, PathBuf};
+
 use semlink_rgbd::color::{ColorCodec, JpegCodec};
 use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
+use crate::codec::learned::{default_model_dir, LearnedRoundTrip, SHIPPED_MODELS};
 use crate::localize::tracker::LostFrame;
 use crate::{CloudError, CloudResult};
 
@@ -16,39 +19,83 @@ pub enum TrackCodec {
     Raw,
     /// JPEG-encoded and decoded, as a JPEG edge sends them.
     Jpeg,
-    /// The learned semantic codec.
+    /// The learned codec: the model's edge half (ONNX, tract), the packed codeword
+    /// grid, its decoder (libtorch) at `--snr-db`.
     Learned,
+}
+
+/// The learned codec's settings for `--codec learned`.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct LearnedArgs {
+    /// The learned codec's model directory (manifest.json, encoder.onnx,
+    /// weights.safetensors); default: the first semantic model with SNR attention
+    /// under models/codec.
+    #[arg(long)]
+    pub codec_model: Option<PathBuf>,
+    /// Channel SNR the learned codec encodes and decodes at, in dB.
+    #[arg(long, default_value_t = 20.0)]
+    pub snr_db: f32,
+}
+
+impl Default for LearnedArgs {
+    fn default() -> Self {
+        Self {
+            codec_model: None,
+            snr_db: 20.0,
+        }
+    }
+}
+
+impl LearnedArgs {
+    /// `--codec-model`, or the default under [`SHIPPED_MODELS`].
+    pub fn model_dir(&self) -> CloudResult<PathBuf> {
+        match &self.codec_model {
+            Some(dir) => Ok(dir.clone()),
+            None => default_model_dir(Path::new(SHIPPED_MODELS)),
+        }
+    }
+}
+
+enum Round {
+    Raw,
+    Jpeg(JpegCodec),
+    Learned(Box<LearnedRoundTrip>),
 }
 
 /// The colour round trip of one codec.
 pub struct ColourPath {
-    jpeg: Option<JpegCodec>,
+    round: Round,
 }
 
 impl ColourPath {
-    pub fn new(codec: TrackCodec, jpeg_quality: u8) -> CloudResult<Self> {
-        let jpeg = match codec {
-            TrackCodec::Raw => None,
-            TrackCodec::Jpeg => Some(
+    pub fn new(codec: TrackCodec, jpeg_quality: u8, learned: &LearnedArgs) -> CloudResult<Self> {
+        let round = match codec {
+            TrackCodec::Raw => Round::Raw,
+            TrackCodec::Jpeg => Round::Jpeg(
                 JpegCodec::new(jpeg_quality).map_err(|e| CloudError::Internal(e.to_string()))?,
             ),
             TrackCodec::Learned => {
-                return Err(CloudError::Unsupported(
-                    "the learned codec has not landed yet: use --codec raw or jpeg".into(),
-                ))
+                let dir = learned.model_dir()?;
+                let rt = LearnedRoundTrip::load(&dir, learned.snr_db)?;
+                tracing::info!(model = %rt.model().model_id, dir = %dir.display(), snr_db = learned.snr_db, "learned colour round trip");
+                Round::Learned(Box::new(rt))
             }
         };
-        Ok(Self { jpeg })
+        Ok(Self { round })
     }
 
     pub fn apply(&mut self, frame: &mut RgbdFrame) -> CloudResult<()> {
-        if let Some(codec) = self.jpeg.as_mut() {
-            let payload = codec
-                .encode(&frame.rgb)
-                .map_err(|e| CloudError::Internal(e.to_string()))?;
-            frame.rgb = codec
-                .decode(&payload)
-                .map_err(|e| CloudError::Internal(e.to_string()))?;
+        match &mut self.round {
+            Round::Raw => {}
+            Round::Jpeg(codec) => {
+                let payload = codec
+                    .encode(&frame.rgb)
+                    .map_err(|e| CloudError::Internal(e.to_string()))?;
+                frame.rgb = codec
+                    .decode(&payload)
+                    .map_err(|e| CloudError::Internal(e.to_string()))?;
+            }
+            Round::Learned(rt) => frame.rgb = rt.apply(&frame.rgb)?,
         }
         Ok(())
     }
