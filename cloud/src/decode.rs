@@ -1,5 +1,6 @@
 //! Wire frame → decoded colour and depth, validated against the session.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use image::RgbImage;
@@ -9,6 +10,7 @@ use semlink_rgbd::color::{ColorCodec, JpegCodec, RawColorCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::DepthImage;
 
+use crate::codec::learned::{LearnedColorDecoder, LearnedModel};
 use crate::{CloudError, CloudResult};
 
 /// What a session agreed on in its hello.
@@ -18,6 +20,8 @@ pub struct SessionFormat {
     pub depth_codec: DepthCodecKind,
     pub width: u32,
     pub height: u32,
+    /// The learned codec's model, checked against the hello's id and hash.
+    pub learned: Option<Arc<LearnedModel>>,
 }
 
 /// A decoded frame; either half may be absent (they are paired later).
@@ -33,20 +37,29 @@ pub struct DecodedFrame {
     pub decode_us: u32,
 }
 
+/// The session's colour decoder: the learned one decodes at each frame's SNR.
+enum ColourDecoder {
+    Classical(Box<dyn ColorCodec>),
+    Learned(LearnedColorDecoder),
+}
+
 pub struct FrameDecoder {
     format: SessionFormat,
-    color: Box<dyn ColorCodec>,
+    color: ColourDecoder,
 }
 
 impl FrameDecoder {
     pub fn new(format: SessionFormat) -> CloudResult<Self> {
-        let color: Box<dyn ColorCodec> = match format.color_codec {
-            pb::ColorCodec::Jpeg => Box::new(JpegCodec::new(90)?),
-            pb::ColorCodec::Raw => Box::new(RawColorCodec {
+        let color = match (format.color_codec, &format.learned) {
+            (pb::ColorCodec::Jpeg, _) => ColourDecoder::Classical(Box::new(JpegCodec::new(90)?)),
+            (pb::ColorCodec::Raw, _) => ColourDecoder::Classical(Box::new(RawColorCodec {
                 width: format.width,
                 height: format.height,
-            }),
-            other => {
+            })),
+            (pb::ColorCodec::LearnedVq, Some(model)) => ColourDecoder::Learned(
+                LearnedColorDecoder::new(Arc::clone(model), format.width, format.height),
+            ),
+            (other, _) => {
                 return Err(CloudError::Unsupported(format!(
                     "colour codec {} is not served by this cloud (no model loaded)",
                     other.as_str_name()
@@ -54,6 +67,25 @@ impl FrameDecoder {
             }
         };
         Ok(Self { format, color })
+    }
+
+    /// A learned session's frames must name its model: one whose header names
+    /// another model (or hash) is refused, not decoded with the wrong weights.
+    fn check_model(&self, header: &pb::FrameHeader) -> CloudResult<()> {
+        let ColourDecoder::Learned(dec) = &self.color else {
+            return Ok(());
+        };
+        let model = dec.model();
+        if header.model_id != model.model_id || !model.matches_sha256(&header.model_sha256) {
+            return Err(CloudError::MalformedFrame(format!(
+                "frame header names model `{}` (sha256 {}), the session was opened for `{}` (sha256 {})",
+                header.model_id,
+                crate::codec::learned::hex(&header.model_sha256),
+                model.model_id,
+                model.encoder_sha256
+            )));
+        }
+        Ok(())
     }
 
     pub fn process(&mut self, frame: &pb::Frame) -> CloudResult<DecodedFrame> {
@@ -75,6 +107,7 @@ impl FrameDecoder {
                 "frame carries neither colour nor depth".into(),
             ));
         }
+        self.check_model(header)?;
         let rgb = match &frame.color {
             Some(c) => {
                 if c.codec != self.format.color_codec as i32 || header.color_codec != c.codec {
@@ -84,7 +117,10 @@ impl FrameDecoder {
                         self.format.color_codec.as_str_name()
                     )));
                 }
-                let img = self.color.decode(c)?;
+                let img = match &mut self.color {
+                    ColourDecoder::Classical(codec) => codec.decode(c)?,
+                    ColourDecoder::Learned(dec) => dec.decode_at(c, header.snr_db)?,
+                };
                 check_size("colour image", img.dimensions(), (w, h))?;
                 Some((header.rgb_stamp_ns, img))
             }

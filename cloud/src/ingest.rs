@@ -15,6 +15,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::TokenAuth;
+use crate::codec::learned::{hex, CodecCache, LearnedModel};
 use crate::decode::SessionFormat;
 use crate::metrics::Metrics;
 use crate::pipeline::{Job, Pipelines, RunHandle};
@@ -28,6 +29,8 @@ pub struct UplinkService {
     pub pipelines: Arc<Pipelines>,
     pub sessions: Arc<SessionRegistry>,
     pub metrics: Arc<Metrics>,
+    /// The learned codec's models (`--models DIR`); `None`: this cloud decodes none.
+    pub codecs: Option<Arc<CodecCache>>,
 }
 
 type DownlinkStream = Pin<Box<dyn Stream<Item = Result<pb::DownlinkMessage, Status>> + Send>>;
@@ -68,7 +71,15 @@ impl Uplink for UplinkService {
             tracing::warn!(%peer, robot = %hello.robot_id, "refusing session: bad token");
             return Err(self.refuse(CloudError::Unauthenticated));
         }
-        let format = Arc::new(check_hello(&hello).map_err(|e| self.refuse(e))?);
+        let mut format = check_hello(&hello).map_err(|e| self.refuse(e))?;
+        if format.color_codec == pb::ColorCodec::LearnedVq {
+            let model = self.learned_model(&hello).await.map_err(|e| {
+                tracing::warn!(%peer, robot = %hello.robot_id, model = %hello.model_id, error = %e, "refusing session");
+                self.refuse(e)
+            })?;
+            format.learned = Some(model);
+        }
+        let format = Arc::new(format);
         let run = self
             .pipelines
             .run(&hello.robot_id, hello.run_id)
@@ -100,6 +111,22 @@ impl UplinkService {
     fn refuse(&self, e: CloudError) -> Status {
         self.metrics.session("refused");
         Status::from(e)
+    }
+
+    /// The hello's model from `--models`, loaded once (off the async workers) and
+    /// checked against the hello's hash.
+    async fn learned_model(&self, hello: &pb::SessionHello) -> CloudResult<Arc<LearnedModel>> {
+        let Some(codecs) = self.codecs.clone() else {
+            return Err(CloudError::Unsupported(format!(
+                "model `{}` (sha256 {}) is not known to this cloud: it serves no models (--models DIR)",
+                hello.model_id,
+                hex(&hello.model_sha256)
+            )));
+        };
+        let (id, sha) = (hello.model_id.clone(), hello.model_sha256.clone());
+        tokio::task::spawn_blocking(move || codecs.resolve(&id, &sha))
+            .await
+            .map_err(|e| CloudError::Internal(format!("loading the model: {e}")))?
     }
 
     fn open_session(&self, hello: &pb::SessionHello, peer: &str, run: &RunHandle) -> Arc<Session> {
@@ -223,12 +250,13 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
                 )));
             }
         }
+        // The model itself is looked up by the caller (it may load weights).
         pb::ColorCodec::LearnedVq => {
-            return Err(CloudError::Unsupported(format!(
-                "model `{}` (sha256 {}) is not known to this cloud",
-                hello.model_id,
-                hex(&hello.model_sha256)
-            )))
+            if hello.model_id.is_empty() {
+                return Err(CloudError::BadHello(
+                    "a COLOR_CODEC_LEARNED_VQ hello must name its model (model_id)".into(),
+                ));
+            }
         }
         pb::ColorCodec::Unspecified => {
             return Err(CloudError::Unsupported("colour codec not specified".into()))
@@ -241,9 +269,6 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
         depth_codec,
         width: w,
         height: h,
+        learned: None,
     })
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

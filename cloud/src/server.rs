@@ -10,6 +10,7 @@ use tokio::net::TcpListener;
 
 use crate::api::{self, ApiState};
 use crate::auth::TokenAuth;
+use crate::codec::learned::CodecCache;
 use crate::ingest::UplinkService;
 use crate::metrics::Metrics;
 use crate::models::ModelDir;
@@ -22,7 +23,7 @@ pub struct ServerConfig {
     pub token: String,
     pub out: PathBuf,
     pub max_diff_ns: u64,
-    /// Served to edges at /models/<id>/<file>.
+    /// Served to edges at /models/<id>/<file>; the learned codec's decoders come from here.
     pub models: Option<PathBuf>,
     /// Track every run's frames and write OUT/<robot>/run-<id>/trajectory.txt.
     pub localize: bool,
@@ -62,6 +63,7 @@ pub async fn serve(
         pipelines,
         sessions: Arc::clone(&sessions),
         metrics: Arc::clone(&metrics),
+        codecs: cfg.models.clone().map(|dir| Arc::new(CodecCache::new(dir))),
     };
     let grpc =
         tonic::service::Routes::new(UplinkServer::new(uplink).max_decoding_message_size(64 << 20))
