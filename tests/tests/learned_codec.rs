@@ -113,23 +113,27 @@ fn learned_frames_stream_and_arrive_decoded() {
         let (a, b) = (source.load(i).unwrap(), received.load(i).unwrap());
         assert!(a.depth == b.depth, "frame {i}: depth not bit-identical");
         let p = psnr_db(&a.rgb, &b.rgb).unwrap();
-        println!("frame {i} learned ({}) PSNR {p:.2} dB", model.manifest.model_id);
+        println!(
+            "frame {i} learned ({}) PSNR {p:.2} dB",
+            model.manifest.model_id
+        );
         psnrs.push(p);
     }
     let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
     let min = psnrs.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "learned codec {} through serve at 20 dB: PSNR mean {mean:.2} dB, min {min:.2} dB over {} frames, {} colour bytes",
+        "learned codec {} through serve at 20 dB: PSNR mean {mean:.2} dB, min {min:.2} dB over {} frames, {} colour bytes and {} ms edge encode per frame",
         model.manifest.model_id,
         psnrs.len(),
-        summary["color_bytes"]
+        summary["color_bytes_per_frame"],
+        summary["color_encode_ms_per_frame"]
     );
     assert!(min > 15.0, "PSNR {min:.2} dB");
     let sessions = cloud.http_get("/sessions").unwrap();
     assert!(sessions.contains("\"frames_ok\":5"), "{sessions}");
 }
 
-fn hello(model: &Model, model_id: &str, sha256: Vec<u8>) -> pb::SessionHello {
+fn hello(model_id: &str, sha256: Vec<u8>) -> pb::SessionHello {
     pb::SessionHello {
         robot_id: "probe".into(),
         color_codec: pb::ColorCodec::LearnedVq as i32,
@@ -215,9 +219,12 @@ async fn mismatched_models_are_refused_and_bad_frames_rejected() {
     // A hello whose hash is not the manifest's: refused, naming the model and both hashes.
     let mut wrong = model.sha256();
     wrong[0] ^= 0xff;
-    let err = open(&cloud, vec![up(uplink_message::Msg::Hello(hello(&model, &id, wrong)))])
-        .await
-        .expect_err("hash mismatch refused");
+    let err = open(
+        &cloud,
+        vec![up(uplink_message::Msg::Hello(hello(&id, wrong)))],
+    )
+    .await
+    .expect_err("hash mismatch refused");
     assert_eq!(err.code(), tonic::Code::FailedPrecondition, "{err:?}");
     assert!(
         err.message().contains(&id) && err.message().contains(&model.manifest.encoder_sha256),
@@ -226,7 +233,10 @@ async fn mismatched_models_are_refused_and_bad_frames_rejected() {
     // An id this cloud does not have.
     let err = open(
         &cloud,
-        vec![up(uplink_message::Msg::Hello(hello(&model, "vq-elsewhere", model.sha256())))],
+        vec![up(uplink_message::Msg::Hello(hello(
+            "vq-elsewhere",
+            model.sha256(),
+        )))],
     )
     .await
     .expect_err("unknown model refused");
@@ -248,7 +258,7 @@ async fn mismatched_models_are_refused_and_bad_frames_rejected() {
         c.data = CodewordGrid::new(1, 1, bits, vec![0]).unwrap().pack();
     }
     let messages = vec![
-        up(uplink_message::Msg::Hello(hello(&model, &id, model.sha256()))),
+        up(uplink_message::Msg::Hello(hello(&id, model.sha256()))),
         up(uplink_message::Msg::Frame(frame(&model, 1, "vq-other"))),
         up(uplink_message::Msg::Frame(truncated)),
         up(uplink_message::Msg::Frame(wrong_grid)),
