@@ -6,24 +6,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::bin;
-
-fn simulate(dir: &Path, frames: u32, seed: u64) {
-    let res = Command::new(bin("semlink-sim"))
-        .args(["generate", "--width", "320", "--height", "240", "--frames"])
-        .arg(frames.to_string())
-        .arg("--seed")
-        .arg(seed.to_string())
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .expect("run semlink-sim");
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
-}
+use common::{bin, simulate};
 
 fn pseudo_label(dump: &Path, out: &Path) -> std::process::Output {
     Command::new(bin("semlink-cloud"))

@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{bin, fixture, repo_root};
+use common::{bin, fixture, repo_root, simulate};
 
 fn seg_model() -> PathBuf {
     repo_root().join("models/seg")
@@ -36,23 +36,6 @@ fn map(dump: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&res.stderr)
     );
     serde_json::from_slice(&res.stdout).expect("map JSON")
-}
-
-fn simulate(dir: &Path, frames: u32, seed: u64) {
-    let res = Command::new(bin("semlink-sim"))
-        .args(["generate", "--width", "320", "--height", "240", "--frames"])
-        .arg(frames.to_string())
-        .arg("--seed")
-        .arg(seed.to_string())
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .expect("run semlink-sim");
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
 }
 
 fn assert_map_files(out: &Path) {

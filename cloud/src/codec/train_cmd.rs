@@ -129,20 +129,7 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         .partition(|(i, _)| i % args.holdout_every == 0);
     let strip = |v: Vec<(usize, PathBuf)>| v.into_iter().map(|(_, f)| f).collect::<Vec<_>>();
     let (train_files, val_files) = (strip(train_files), strip(val_files));
-    let bar = |what: &str| {
-        let b = if progress {
-            indicatif::ProgressBar::new(0)
-        } else {
-            indicatif::ProgressBar::hidden()
-        };
-        b.set_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "{{bar:30}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
-            ))
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b
-    };
+    let bar = |what: &str| crate::segment::train_cmd::training_bar(progress, 0, what);
     let loading = bar("images loaded");
     let train_set = ImageSet::load(&train_files, args.crop as u32, &loading)?;
     let val_set = ImageSet::load(&val_files, 32, &loading)?;

@@ -51,6 +51,22 @@ pub struct TrainSegArgs {
     pub json: bool,
 }
 
+/// A progress bar with a running message (loss, PSNR), hidden when `show` is false.
+pub fn training_bar(show: bool, len: u64, what: &str) -> indicatif::ProgressBar {
+    let b = if show {
+        indicatif::ProgressBar::new(len)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    b.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{bar:30}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    b
+}
+
 /// Frames are trained and evaluated at the model's input size.
 const INPUT_WIDTH: u32 = 320;
 const INPUT_HEIGHT: u32 = 240;
@@ -79,20 +95,7 @@ pub fn train_seg(args: &TrainSegArgs, progress: bool) -> CloudResult<TrainSegRep
         std::fs::create_dir_all(dir)
             .map_err(|e| CloudError::Internal(format!("creating {}: {e}", dir.display())))?;
     }
-    let bar = |len: u64, what: &str| {
-        let b = if progress {
-            indicatif::ProgressBar::new(len)
-        } else {
-            indicatif::ProgressBar::hidden()
-        };
-        b.set_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "{{bar:30}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
-            ))
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b
-    };
+    let bar = |len: u64, what: &str| training_bar(progress, len, what);
     let loading = bar(0, "frames loaded");
     let train_set =
         LabelledFrames::load(&args.data, args.stride, INPUT_WIDTH, INPUT_HEIGHT, &loading)?;

@@ -26,6 +26,24 @@ pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// A 320x240 `semlink-sim` sequence of `frames` frames in `dir`.
+pub fn simulate(dir: &Path, frames: u32, seed: u64) {
+    let res = Command::new(bin("semlink-sim"))
+        .args(["generate", "--width", "320", "--height", "240", "--frames"])
+        .arg(frames.to_string())
+        .arg("--seed")
+        .arg(seed.to_string())
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .expect("run semlink-sim");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+}
+
 pub fn fixture() -> PathBuf {
     repo_root().join("tests/fixtures/tum_fr1_rpy_5")
 }
