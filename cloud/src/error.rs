@@ -22,6 +22,18 @@ pub enum CloudError {
 
 pub type CloudResult<T> = Result<T, CloudError>;
 
+impl CloudError {
+    /// A failure of the cloud itself (its disk, an internal fault), not of the
+    /// input: the same frame may well be taken later, so it must not be
+    /// answered as rejected (the edge would drop it).
+    pub fn is_retryable(&self) -> bool {
+        matches!(
+            self,
+            CloudError::Internal(_) | CloudError::Rgbd(semlink_rgbd::RgbdError::Io { .. })
+        )
+    }
+}
+
 impl From<CloudError> for Status {
     fn from(e: CloudError) -> Self {
         let msg = e.to_string();

@@ -93,6 +93,7 @@ pub async fn stream(
         frames_acked: stats.acked.load(Ordering::Relaxed),
         frames_duplicate: stats.duplicate.load(Ordering::Relaxed),
         frames_rejected: stats.rejected.load(Ordering::Relaxed),
+        frames_retry_requested: stats.retried.load(Ordering::Relaxed),
         frames_dropped: queue.dropped(),
         frames_dropped_at_source: totals.source_dropped,
         reconnects: stats.reconnects.load(Ordering::Relaxed),

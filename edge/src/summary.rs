@@ -11,6 +11,8 @@ pub struct StreamSummary {
     pub frames_acked: u64,
     pub frames_duplicate: u64,
     pub frames_rejected: u64,
+    /// Times the cloud could not store a frame and asked for it again (RETRY).
+    pub frames_retry_requested: u64,
     pub frames_dropped: u64,
     /// Dropped before the queue: device buffer full, colour with no depth.
     pub frames_dropped_at_source: u64,
@@ -35,6 +37,10 @@ impl StreamSummary {
             ("frames acknowledged", self.frames_acked.to_string()),
             ("  of which duplicates", self.frames_duplicate.to_string()),
             ("frames rejected by cloud", self.frames_rejected.to_string()),
+            (
+                "re-sends the cloud asked for",
+                self.frames_retry_requested.to_string(),
+            ),
             (
                 "frames dropped (queue full)",
                 self.frames_dropped.to_string(),

@@ -38,6 +38,8 @@ pub struct UplinkStats {
     pub acked: AtomicU64,
     pub duplicate: AtomicU64,
     pub rejected: AtomicU64,
+    /// RETRY answers: frames the cloud could not store, kept and sent again.
+    pub retried: AtomicU64,
     pub reconnects: AtomicU32,
     /// Sessions the cloud accepted (systemd READY=1 after the first).
     pub sessions: AtomicU32,
@@ -232,7 +234,7 @@ async fn pump(
             }
             msg = inbound.message() => {
                 match msg.map_err(status_end)? {
-                    Some(pb::DownlinkMessage { msg: Some(downlink_message::Msg::Ack(ack)) }) => on_ack(&ack, stats, in_flight),
+                    Some(pb::DownlinkMessage { msg: Some(downlink_message::Msg::Ack(ack)) }) => on_ack(&ack, stats, in_flight)?,
                     Some(other) => tracing::debug!(?other, "ignoring unexpected downlink message"),
                     None => return Err(SessionEnd::Broken("cloud closed the stream".into())),
                 }
@@ -241,11 +243,25 @@ async fn pump(
     }
 }
 
-fn on_ack(ack: &pb::FrameAck, stats: &UplinkStats, in_flight: &mut BTreeMap<u64, pb::Frame>) {
+/// Settles one in-flight frame. A RETRY ends the session as broken with the
+/// frame still in flight: it is re-queued with the others and sent again after
+/// reconnecting (with backoff), never counted as delivered or dropped.
+fn on_ack(
+    ack: &pb::FrameAck,
+    stats: &UplinkStats,
+    in_flight: &mut BTreeMap<u64, pb::Frame>,
+) -> Result<(), SessionEnd> {
     stats.beat();
+    if ack.status == pb::AckStatus::Retry as i32 && in_flight.contains_key(&ack.sequence) {
+        stats.retried.fetch_add(1, Ordering::Relaxed);
+        return Err(SessionEnd::Broken(format!(
+            "the cloud could not store frame {}: {}",
+            ack.sequence, ack.detail
+        )));
+    }
     if in_flight.remove(&ack.sequence).is_none() {
         tracing::debug!(seq = ack.sequence, "ack for a frame not in flight");
-        return;
+        return Ok(());
     }
     match pb::AckStatus::try_from(ack.status) {
         Ok(pb::AckStatus::Ok) => {
@@ -260,6 +276,7 @@ fn on_ack(ack: &pb::FrameAck, stats: &UplinkStats, in_flight: &mut BTreeMap<u64,
             tracing::warn!(seq = ack.sequence, detail = %ack.detail, "cloud rejected frame");
         }
     }
+    Ok(())
 }
 
 fn status_end(status: tonic::Status) -> SessionEnd {

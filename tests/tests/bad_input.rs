@@ -1,6 +1,7 @@
 //! Bad input gives a clear error and the cloud stays up for the next client:
-//! wrong token, garbage and truncated protobuf, mismatched dimensions, a dump
-//! with a missing PNG.
+//! wrong token, garbage and truncated protobuf, mismatched dimensions, frames
+//! without a header or with sequence 0, a depth payload crafted to overflow,
+//! a dump with a missing PNG.
 
 #![allow(clippy::unwrap_used)]
 
@@ -214,6 +215,52 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     assert_eq!(acks[1].status, pb::AckStatus::Ok as i32, "{:?}", acks[1]);
     cloud.assert_alive();
 
+    // 4b. No header, sequence 0, and a palette-rc depth payload whose palette
+    // deltas overflow u32 (once spun a core forever): each rejected with its
+    // reason, promptly; the next good frame is taken.
+    let channel = connect(&url).await;
+    let mut overflowing = frame(8, 6, 2);
+    let mut depth = vec![1u8, 2, 0xFF, 0xFF, 0xFF, 0xFF, 0x0F, 0x02];
+    depth.extend([0u8; 32]);
+    overflowing.depth = Some(pb::DepthPayload {
+        codec: pb::DepthCodec::PaletteRc as i32,
+        width: 8,
+        height: 6,
+        data: depth,
+    });
+    let msgs = vec![
+        up(uplink_message::Msg::Hello(pb::SessionHello {
+            run_id: 44,
+            depth_codec: pb::DepthCodec::PaletteRc as i32,
+            ..hello(8, 6)
+        })),
+        up(uplink_message::Msg::Frame(pb::Frame {
+            header: None,
+            ..frame(8, 6, 1)
+        })),
+        up(uplink_message::Msg::Frame(frame(8, 6, 0))),
+        up(uplink_message::Msg::Frame(overflowing)),
+    ];
+    let started = std::time::Instant::now();
+    let mut inbound = UplinkClient::new(channel)
+        .stream(authed(tokio_stream::iter(msgs)))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut acks = Vec::new();
+    while let Some(m) = inbound.message().await.unwrap() {
+        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
+            acks.push(a);
+        }
+    }
+    assert!(started.elapsed() < std::time::Duration::from_secs(10));
+    assert_eq!(acks.len(), 3, "{acks:?}");
+    for (ack, why) in acks.iter().zip(["no header", "sequence 0", "palette"]) {
+        assert_eq!(ack.status, pb::AckStatus::Rejected as i32, "{ack:?}");
+        assert!(ack.detail.contains(why), "{why}: {ack:?}");
+    }
+    cloud.assert_alive();
+
     // 5. An unknown model is refused before any frame.
     let channel = connect(&url).await;
     let learned = pb::SessionHello {
@@ -269,7 +316,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
         "{metrics}"
     );
     assert!(
-        metrics.contains("semlink_frames_total{outcome=\"rejected\"} 1"),
+        metrics.contains("semlink_frames_total{outcome=\"rejected\"} 4"),
         "{metrics}"
     );
 }

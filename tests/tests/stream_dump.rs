@@ -118,3 +118,56 @@ fn bench_json_has_the_documented_keys() {
         depth["palette-rc"]["bytes_per_frame"].as_f64() < depth["png"]["bytes_per_frame"].as_f64()
     );
 }
+
+/// A cloud that cannot write (here: a plain file where the run's directory goes)
+/// answers RETRY, not REJECTED: the edge keeps the frames, reconnects, and once the
+/// disk is usable again every frame ends up in the cloud's dump.
+#[test]
+fn a_cloud_that_cannot_store_a_frame_gets_it_again_later() {
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start(work.path());
+    let blocker = cloud.out.join("robot/run-7");
+    std::fs::create_dir_all(blocker.parent().unwrap()).unwrap();
+    std::fs::write(&blocker, "not a directory").unwrap();
+
+    let token = token_file(work.path());
+    let edge = std::process::Command::new(common::bin("semlink-edge"))
+        .args(["stream", "--dump"])
+        .arg(common::fixture())
+        .args(["--cloud", &cloud.url(), "--token-file"])
+        .arg(&token)
+        .args([
+            "--codec", "jpeg", "--pace", "fast", "--run-id", "7", "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while !cloud
+        .http_get("/metrics")
+        .is_some_and(|m| m.contains("semlink_frames_total{outcome=\"retry\"}"))
+    {
+        assert!(std::time::Instant::now() < deadline, "no RETRY answered");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::fs::remove_file(&blocker).unwrap();
+
+    let out = edge.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "edge failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert_eq!(summary["frames_acked"], 5, "{summary}");
+    assert_eq!(summary["frames_rejected"], 0, "{summary}");
+    assert!(
+        summary["frames_retry_requested"].as_u64() >= Some(1),
+        "{summary}"
+    );
+    assert!(stderr.contains("could not store frame"), "{stderr}");
+    let received = TumDump::open(&blocker).expect("the run's dump after the retry");
+    assert_eq!(
+        received.len(),
+        5,
+        "every frame stored once the disk was back"
+    );
+}

@@ -180,6 +180,21 @@ impl RunWorker {
             detail: String::new(),
             decode_us: 0,
         };
+        // Sequences start at 1: without this a frame with no header (or 0) would
+        // read as a duplicate and be acknowledged, i.e. dropped silently.
+        let malformed = match &job.frame.header {
+            None => Some("frame has no header"),
+            Some(_) if sequence == 0 => Some("frame sequence 0 (sequences start at 1)"),
+            Some(_) => None,
+        };
+        if let Some(why) = malformed {
+            tracing::warn!(why, "rejecting frame");
+            ack.status = pb::AckStatus::Rejected as i32;
+            ack.detail = why.into();
+            job.stats.frames_rejected.fetch_add(1, Ordering::Relaxed);
+            self.metrics.frame("rejected");
+            return ack;
+        }
         if sequence <= self.last_sequence.load(Ordering::Relaxed) {
             ack.status = pb::AckStatus::Duplicate as i32;
             job.stats.frames_duplicate.fetch_add(1, Ordering::Relaxed);
@@ -192,6 +207,12 @@ impl RunWorker {
                 self.last_sequence.store(sequence, Ordering::Relaxed);
                 job.stats.frames_ok.fetch_add(1, Ordering::Relaxed);
                 self.metrics.frame("ok");
+            }
+            Err(e) if e.is_retryable() => {
+                tracing::error!(sequence, error = %e, "could not hold frame: asking the edge to re-send it");
+                ack.status = pb::AckStatus::Retry as i32;
+                ack.detail = e.to_string();
+                self.metrics.frame("retry");
             }
             Err(e) => {
                 tracing::warn!(sequence, error = %e, "rejecting frame");

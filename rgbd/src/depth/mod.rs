@@ -223,4 +223,17 @@ mod tests {
         };
         assert!(DepthCodecKind::decode(&unknown).is_err());
     }
+
+    #[test]
+    fn a_png_that_claims_more_pixels_than_the_payload_is_refused_before_decoding() {
+        // A 4000x4000 16-bit PNG compresses to a few kB; declared as 64x48 it
+        // must be refused from its header, not decoded into 32 MB first.
+        let big = DepthImage::new(4000, 4000);
+        let mut payload = DepthCodecKind::Png.encode(&big).unwrap();
+        assert!(payload.data.len() < 100_000, "{}", payload.data.len());
+        payload.width = 64;
+        payload.height = 48;
+        let e = DepthCodecKind::decode(&payload).unwrap_err().to_string();
+        assert!(e.contains("png"), "{e}");
+    }
 }

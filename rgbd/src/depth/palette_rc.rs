@@ -113,13 +113,15 @@ pub fn decode(data: &[u8], width: usize, height: usize) -> RgbdResult<Vec<u16>> 
     let mut value = 0u32;
     for _ in 0..n {
         let delta = read_varint(&mut rest).ok_or_else(|| err("truncated palette"))?;
-        value += delta;
-        if delta == 0 || value > u32::from(u16::MAX) {
-            return Err(err("palette not strictly increasing"));
-        }
+        value = value
+            .checked_add(delta)
+            .filter(|&v| delta != 0 && v <= u32::from(u16::MAX))
+            .ok_or_else(|| err("palette not strictly increasing u16 values"))?;
         palette.push(value as u16);
     }
-    let total = width * height;
+    let total = width
+        .checked_mul(height)
+        .ok_or_else(|| err("frame size overflows"))?;
     let mut index = vec![0u16; total];
     let mut valid = vec![false; total];
     let mut dec = Decoder::new(rest);
@@ -128,18 +130,28 @@ pub fn decode(data: &[u8], width: usize, height: usize) -> RgbdResult<Vec<u16>> 
         let row = &mut valid[y * width..(y + 1) * width];
         let mut x = 0;
         let mut run_valid = false;
+        let mut first_run = true;
         while x < width {
             let coded = m.runs[usize::from(run_valid)]
                 .decode(&mut dec)
                 .ok_or_else(|| err("bad run length"))? as usize;
             let run = if x == 0 { coded } else { coded + 1 };
+            // Only a row's first run may be empty (the row starts with a valid
+            // pixel): a second empty run would never move on, so is corrupt.
+            if run == 0 && !first_run {
+                return Err(err("empty run"));
+            }
             if run > width - x {
                 return Err(err("run past the end of a row"));
             }
+            first_run = false;
             row[x..x + run].fill(run_valid);
             x += run;
             run_valid = !run_valid;
         }
+    }
+    if dec.overrun() {
+        return Err(err("truncated"));
     }
     let mut last = 0i32;
     for i in 0..total {
@@ -299,6 +311,48 @@ mod tests {
         assert_eq!(quantise(-1), 2);
         assert_eq!(quantise(100), 6);
         assert_eq!(quantise(-3), 1);
+    }
+
+    /// A payload: version, the palette as deltas, then `coded` as range-coder bytes.
+    fn payload(deltas: &[u32], coded: &[u8]) -> Vec<u8> {
+        let mut out = vec![VERSION];
+        write_varint(&mut out, deltas.len() as u32);
+        for &d in deltas {
+            write_varint(&mut out, d);
+        }
+        out.extend_from_slice(coded);
+        out
+    }
+
+    #[test]
+    fn palette_deltas_that_overflow_are_refused() {
+        for deltas in [
+            vec![u32::MAX, 2],
+            vec![60_000, 60_000],
+            vec![1, 0],
+            vec![u32::MAX],
+        ] {
+            let e = decode(&payload(&deltas, &[0; 16]), 4, 4).unwrap_err();
+            assert!(e.to_string().contains("palette"), "{deltas:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn runs_that_never_advance_end_in_an_error() {
+        // All-zero coder bytes decode as empty runs: before, the first row's
+        // run loop spun on x == 0 forever.
+        let started = std::time::Instant::now();
+        for coded in [vec![0u8; 64], vec![], vec![0xFF; 3]] {
+            assert!(decode(&payload(&[100], &coded), 640, 480).is_err());
+        }
+        assert!(started.elapsed() < std::time::Duration::from_secs(5));
+    }
+
+    #[test]
+    fn a_frame_size_that_overflows_is_refused() {
+        let good = encode(&[1, 2, 3, 4], 2);
+        assert!(decode(&good, usize::MAX, 2).is_err());
+        assert_eq!(decode(&good, 2, 2).unwrap(), vec![1, 2, 3, 4]);
     }
 
     #[test]

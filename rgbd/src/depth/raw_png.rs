@@ -38,7 +38,17 @@ pub fn encode_png(depth: &DepthImage) -> RgbdResult<Vec<u8>> {
 }
 
 pub fn decode_png(data: &[u8], w: u32, h: u32) -> RgbdResult<DepthImage> {
-    let img = image::load_from_memory_with_format(data, image::ImageFormat::Png)
+    // The PNG header may claim any size: allocate no more than the payload's
+    // declared 16-bit frame (plus the decoder's row buffers).
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(w);
+    limits.max_image_height = Some(h);
+    limits.max_alloc = Some(4 * u64::from(w) * u64::from(h) + (1 << 20));
+    let mut reader =
+        image::ImageReader::with_format(std::io::Cursor::new(data), image::ImageFormat::Png);
+    reader.limits(limits);
+    let img = reader
+        .decode()
         .map_err(|e| RgbdError::corrupt("png", e.to_string()))?;
     match img {
         DynamicImage::ImageLuma16(d) if d.dimensions() == (w, h) => Ok(d),

@@ -16,7 +16,7 @@ pub fn bin(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.is_file(),
-        "{} not built: run `cargo build --workspace --bins` before `cargo test` (scripts/test does both)",
+        "{} not built: run `cargo build --workspace --bins --tests` before `cargo test` (scripts/test does both)",
         path.display()
     );
     path
