@@ -51,7 +51,9 @@ pub struct FrameDecoder {
 impl FrameDecoder {
     pub fn new(format: SessionFormat) -> CloudResult<Self> {
         let color = match (format.color_codec, &format.learned) {
-            (pb::ColorCodec::Jpeg, _) => ColourDecoder::Classical(Box::new(JpegCodec::new(90)?)),
+            (pb::ColorCodec::Jpeg, _) => ColourDecoder::Classical(Box::new(
+                JpegCodec::new(90)?.expecting(format.width, format.height),
+            )),
             (pb::ColorCodec::Raw, _) => ColourDecoder::Classical(Box::new(RawColorCodec {
                 width: format.width,
                 height: format.height,

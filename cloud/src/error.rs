@@ -4,6 +4,9 @@ use tonic::Status;
 pub enum CloudError {
     #[error("invalid or missing bearer token")]
     Unauthenticated,
+    /// A valid token that does not open this robot.
+    #[error("{0}")]
+    PermissionDenied(String),
     #[error("{0}")]
     BadHello(String),
     #[error("{0}")]
@@ -39,6 +42,7 @@ impl From<CloudError> for Status {
         let msg = e.to_string();
         match e {
             CloudError::Unauthenticated => Status::unauthenticated(msg),
+            CloudError::PermissionDenied(_) => Status::permission_denied(msg),
             CloudError::BadHello(_) | CloudError::MalformedFrame(_) | CloudError::Proto(_) => {
                 Status::invalid_argument(msg)
             }

@@ -67,9 +67,12 @@ impl Uplink for UplinkService {
                 return Err(self.refuse(CloudError::BadHello("no SessionHello within 10 s".into())))
             }
         };
-        if !self.auth.check(&metadata, &hello.auth_token) {
-            tracing::warn!(%peer, robot = %hello.robot_id, "refusing session: bad token");
-            return Err(self.refuse(CloudError::Unauthenticated));
+        if let Err(e) = self
+            .auth
+            .authorize(&metadata, &hello.auth_token, &hello.robot_id)
+        {
+            tracing::warn!(%peer, robot = %hello.robot_id, error = %e, "refusing session");
+            return Err(self.refuse(e));
         }
         let mut format = check_hello(&hello).map_err(|e| self.refuse(e))?;
         if format.color_codec == pb::ColorCodec::LearnedVq {

@@ -24,9 +24,14 @@ enum Command {
     Serve {
         #[arg(long, default_value = "127.0.0.1:50051")]
         listen: SocketAddr,
-        /// File holding the bearer token edges must present.
+        /// File holding the shared bearer token: it opens every robot's sessions.
+        #[arg(long, required_unless_present = "robot_tokens")]
+        token_file: Option<PathBuf>,
+        /// Per-robot tokens: lines `robot_id sha256_hex_of_token` (`#` comments); a
+        /// token opens only its robot's sessions (PERMISSION_DENIED otherwise).
+        /// Re-read on SIGHUP.
         #[arg(long)]
-        token_file: PathBuf,
+        robot_tokens: Option<PathBuf>,
         /// Received frames are written here as TUM-layout dumps: OUT/<robot>/run-<id>/.
         #[arg(long)]
         out: PathBuf,
@@ -275,17 +280,24 @@ fn main() -> Result<()> {
         Command::Serve {
             listen,
             token_file,
+            robot_tokens,
             out,
             max_diff_ms,
             models,
             localize,
             run_idle_s,
         } => {
-            let token = std::fs::read_to_string(&token_file)
-                .with_context(|| format!("reading token file {}", token_file.display()))?;
-            if token.trim().is_empty() {
-                bail!("token file {} is empty", token_file.display());
-            }
+            let token = match &token_file {
+                Some(f) => {
+                    let token = std::fs::read_to_string(f)
+                        .with_context(|| format!("reading token file {}", f.display()))?;
+                    if token.trim().is_empty() {
+                        bail!("token file {} is empty", f.display());
+                    }
+                    Some(token)
+                }
+                None => None,
+            };
             if !(0.0..=1000.0).contains(&max_diff_ms) {
                 bail!("--max-diff-ms must be within 0..1000");
             }
@@ -312,6 +324,7 @@ fn main() -> Result<()> {
                 let cfg = ServerConfig {
                     listen,
                     token,
+                    robot_tokens,
                     out,
                     max_diff_ns: (max_diff_ms * 1e6) as u64,
                     models,

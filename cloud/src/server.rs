@@ -20,7 +20,10 @@ use crate::{CloudError, CloudResult};
 
 pub struct ServerConfig {
     pub listen: SocketAddr,
-    pub token: String,
+    /// The shared token: opens every robot's sessions.
+    pub token: Option<String>,
+    /// `robot_id sha256_hex` lines: each token opens only its robot; re-read on SIGHUP.
+    pub robot_tokens: Option<PathBuf>,
     pub out: PathBuf,
     pub max_diff_ns: u64,
     /// Served to edges at /models/<id>/<file>; the learned codec's decoders come from here.
@@ -36,8 +39,8 @@ pub async fn serve(
     cfg: ServerConfig,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> CloudResult<()> {
-    let auth = TokenAuth::new(&cfg.token)
-        .ok_or_else(|| CloudError::Internal("the token is empty".into()))?;
+    let auth = TokenAuth::from_config(cfg.token.as_deref(), cfg.robot_tokens.as_deref())?;
+    reload_on_sighup(auth.clone());
     std::fs::create_dir_all(&cfg.out)
         .map_err(|e| CloudError::Internal(format!("{}: {e}", cfg.out.display())))?;
     let metrics = Arc::new(Metrics::new());
@@ -90,4 +93,32 @@ pub async fn serve(
     .with_graceful_shutdown(shutdown)
     .await
     .map_err(|e| CloudError::Internal(e.to_string()))
+}
+
+/// Re-reads the robot-token file on each SIGHUP (`systemctl reload`); a file
+/// that does not parse is logged and the tokens in use are kept. Handled even
+/// without a file, so that a reload never ends the service.
+fn reload_on_sighup(auth: TokenAuth) {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut hangups = match signal(SignalKind::hangup()) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!(error = %e, "no SIGHUP handler: robot tokens load only at start");
+            return;
+        }
+    };
+    tokio::spawn(async move {
+        while hangups.recv().await.is_some() {
+            if auth.robot_tokens_file().is_none() {
+                tracing::info!("SIGHUP: no --robot-tokens file to reload");
+                continue;
+            }
+            match auth.reload() {
+                Ok(robots) => tracing::info!(robots, "SIGHUP: robot tokens reloaded"),
+                Err(e) => {
+                    tracing::error!(error = %e, "SIGHUP: robot tokens not reloaded, keeping the previous ones")
+                }
+            }
+        }
+    });
 }

@@ -77,7 +77,7 @@ pub fn fold_batch_norm(at: &str, layer: &ConvBatchNorm<'_>) -> EncoderResult<Con
     let beta = per_channel(at, "BatchNorm bias", layer.beta, n)?;
     per_channel(at, "running mean", Some(layer.running_mean), n)?;
     per_channel(at, "running variance", Some(layer.running_var), n)?;
-    if !(layer.eps > 0.0) {
+    if layer.eps.is_nan() || layer.eps <= 0.0 {
         return Err(EncoderError::weights(
             at,
             format!("BatchNorm eps {} is not positive", layer.eps),

@@ -11,6 +11,8 @@ pub struct JpegCodec {
     quality: i32,
     compressor: Compressor,
     decompressor: Decompressor,
+    /// Decode only images of this size (a session's frames).
+    expected: Option<(u32, u32)>,
 }
 
 impl JpegCodec {
@@ -30,7 +32,16 @@ impl JpegCodec {
             quality: i32::from(quality),
             compressor,
             decompressor: Decompressor::new().map_err(jpeg_err)?,
+            expected: None,
         })
+    }
+
+    /// Decodes only `width x height` images: a file whose header says
+    /// otherwise is refused from the header, before any pixel buffer is
+    /// allocated (a few bytes can claim 4096x4096).
+    pub fn expecting(mut self, width: u32, height: u32) -> Self {
+        self.expected = Some((width, height));
+        self
     }
 
     pub fn quality(&self) -> i32 {
@@ -64,21 +75,32 @@ impl ColorCodec for JpegCodec {
     }
 
     fn decode(&mut self, payload: &ColorPayload) -> RgbdResult<RgbImage> {
-        decode_with(&mut self.decompressor, &payload.data)
+        decode_with(&mut self.decompressor, &payload.data, self.expected)
     }
 }
 
 /// Decodes a JPEG file's bytes to RGB8 (also used to read JPEG dumps).
 pub fn decode_jpeg(bytes: &[u8]) -> RgbdResult<RgbImage> {
     let mut d = Decompressor::new().map_err(jpeg_err)?;
-    decode_with(&mut d, bytes)
+    decode_with(&mut d, bytes, None)
 }
 
-fn decode_with(d: &mut Decompressor, bytes: &[u8]) -> RgbdResult<RgbImage> {
+fn decode_with(
+    d: &mut Decompressor,
+    bytes: &[u8],
+    expected: Option<(u32, u32)>,
+) -> RgbdResult<RgbImage> {
     let header = d.read_header(bytes).map_err(jpeg_err)?;
     let (w, h) = (header.width, header.height);
     if w == 0 || h == 0 || (w as u64) * (h as u64) > MAX_PIXELS {
         return Err(RgbdError::Jpeg(format!("refusing a {w}x{h} image")));
+    }
+    if let Some((ew, eh)) = expected {
+        if (w as u64, h as u64) != (u64::from(ew), u64::from(eh)) {
+            return Err(RgbdError::Jpeg(format!(
+                "the JPEG is {w}x{h}, the frame is {ew}x{eh}"
+            )));
+        }
     }
     let mut pixels = vec![0u8; 3 * w * h];
     let image = Image {
@@ -138,5 +160,15 @@ mod tests {
         // libjpeg-turbo may decode a truncated file with grey fill or fail; either way no panic.
         let _ = c.decode(&truncated);
         assert!(JpegCodec::new(0).is_err());
+    }
+
+    #[test]
+    fn a_decoder_for_a_frame_size_refuses_other_sizes_from_the_header() {
+        let mut c = JpegCodec::new(75).unwrap().expecting(32, 32);
+        let good = c.encode(&gradient(32, 32)).unwrap();
+        assert_eq!(c.decode(&good).unwrap().dimensions(), (32, 32));
+        let big = c.encode(&gradient(64, 48)).unwrap();
+        let e = c.decode(&big).unwrap_err().to_string();
+        assert!(e.contains("64x48") && e.contains("32x32"), "{e}");
     }
 }
