@@ -9,6 +9,11 @@
 #                                  Linked by cargo-zigbuild against glibc 2.27 symbols, so
 #                                  it runs on JetPack 4 / Ubuntu 18.04 (the TX2's) and later.
 #                                  target/aarch64-unknown-linux-gnu/release/semlink-edge
+#   --quick (with either)          the test suite's build: same code, target, features and
+#                                  static linking, but thin local LTO and parallel codegen
+#                                  instead of fat LTO in one codegen unit, which only makes
+#                                  the binary smaller and costs ~4 min more per build on
+#                                  2 cores. Ship the build without --quick.
 #
 # Installs what it needs first (Debian's cross gcc, qemu-user-static, the rustup
 # target; for --openni2 the arm64 libopenni2-dev). The linker setup is in
@@ -18,12 +23,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 variant=static
-case "${1:-}" in
-  "") ;;
-  --openni2) variant=openni2 ;;
-  -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
-  *) echo "usage: $0 [--openni2]" >&2; exit 2 ;;
-esac
+quick=no
+for arg in "$@"; do
+  case "$arg" in
+    --openni2) variant=openni2 ;;
+    --quick) quick=yes ;;
+    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    *) echo "usage: $0 [--openni2] [--quick]" >&2; exit 2 ;;
+  esac
+done
 
 as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
 
@@ -65,8 +73,12 @@ export "CC_${tgt}=aarch64-linux-gnu-gcc" "CXX_${tgt}=aarch64-linux-gnu-g++" "AR_
 # bindgen parses videodev2.h for the target: the arm64 kernel headers come with the cross gcc.
 export "BINDGEN_EXTRA_CLANG_ARGS_${tgt}=-I/usr/aarch64-linux-gnu/include"
 # A small binary for the robot: one codegen unit, fat LTO, symbols stripped.
-export CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1 \
-  CARGO_PROFILE_RELEASE_STRIP=symbols CARGO_PROFILE_RELEASE_DEBUG=false
+export CARGO_PROFILE_RELEASE_STRIP=symbols CARGO_PROFILE_RELEASE_DEBUG=false
+if [ "$quick" = yes ]; then
+  export CARGO_PROFILE_RELEASE_LTO=false CARGO_PROFILE_RELEASE_CODEGEN_UNITS=16
+else
+  export CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1
+fi
 
 if [ "$variant" = static ]; then
   cargo build --release --locked --target "$target" -p semlink-edge --features "$features"

@@ -135,6 +135,22 @@ fn up(msg: uplink_message::Msg) -> pb::UplinkMessage {
     pb::UplinkMessage { msg: Some(msg) }
 }
 
+/// One session of `msgs`; the acks it got, in order.
+async fn acks_for(url: &str, msgs: Vec<pb::UplinkMessage>) -> Vec<pb::FrameAck> {
+    let mut inbound = UplinkClient::new(connect(url).await)
+        .stream(authed(tokio_stream::iter(msgs)))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut acks = Vec::new();
+    while let Some(m) = inbound.message().await.unwrap() {
+        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
+            acks.push(a);
+        }
+    }
+    acks
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     let work = tempfile::tempdir().unwrap();
@@ -185,7 +201,6 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
     cloud.assert_alive();
 
     // 4. Mismatched dimensions: the frame is rejected with a reason, the session goes on.
-    let channel = connect(&url).await;
     let msgs = vec![
         up(uplink_message::Msg::Hello(pb::SessionHello {
             run_id: 43,
@@ -194,17 +209,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
         up(uplink_message::Msg::Frame(frame(4, 3, 1))),
         up(uplink_message::Msg::Frame(frame(8, 6, 2))),
     ];
-    let mut inbound = UplinkClient::new(channel)
-        .stream(authed(tokio_stream::iter(msgs)))
-        .await
-        .unwrap()
-        .into_inner();
-    let mut acks = Vec::new();
-    while let Some(m) = inbound.message().await.unwrap() {
-        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
-            acks.push(a);
-        }
-    }
+    let acks = acks_for(&url, msgs).await;
     assert_eq!(acks.len(), 2, "{acks:?}");
     assert_eq!(acks[0].status, pb::AckStatus::Rejected as i32);
     assert!(
@@ -217,8 +222,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
 
     // 4b. No header, sequence 0, and a palette-rc depth payload whose palette
     // deltas overflow u32 (once spun a core forever): each rejected with its
-    // reason, promptly; the next good frame is taken.
-    let channel = connect(&url).await;
+    // reason, promptly.
     let mut overflowing = frame(8, 6, 2);
     let mut depth = vec![1u8, 2, 0xFF, 0xFF, 0xFF, 0xFF, 0x0F, 0x02];
     depth.extend([0u8; 32]);
@@ -242,17 +246,7 @@ async fn bad_clients_get_clear_errors_and_the_cloud_keeps_serving() {
         up(uplink_message::Msg::Frame(overflowing)),
     ];
     let started = std::time::Instant::now();
-    let mut inbound = UplinkClient::new(channel)
-        .stream(authed(tokio_stream::iter(msgs)))
-        .await
-        .unwrap()
-        .into_inner();
-    let mut acks = Vec::new();
-    while let Some(m) = inbound.message().await.unwrap() {
-        if let Some(downlink_message::Msg::Ack(a)) = m.msg {
-            acks.push(a);
-        }
-    }
+    let acks = acks_for(&url, msgs).await;
     assert!(started.elapsed() < std::time::Duration::from_secs(10));
     assert_eq!(acks.len(), 3, "{acks:?}");
     for (ack, why) in acks.iter().zip(["no header", "sequence 0", "palette"]) {

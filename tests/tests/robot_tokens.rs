@@ -9,30 +9,12 @@ mod common;
 use std::path::Path;
 use std::process::Output;
 
-use common::{edge, fixture, token_file, Cloud};
+use common::{fixture, stream_with, token_file, Cloud};
 use semlink_proto::manifest::sha256_hex;
 
 fn stream_as(cloud: &Cloud, robot: &str, token: &Path, run_id: u64) -> Output {
-    edge(&[
-        "stream",
-        "--dump",
-        fixture().to_str().unwrap(),
-        "--cloud",
-        &cloud.url(),
-        "--token-file",
-        token.to_str().unwrap(),
-        "--robot-id",
-        robot,
-        "--codec",
-        "jpeg",
-        "--pace",
-        "fast",
-        "--run-id",
-        &run_id.to_string(),
-        "--max-retries",
-        "0",
-        "--json",
-    ])
+    let extra = ["--robot-id", robot, "--max-retries", "0"];
+    stream_with(cloud, &fixture(), token, run_id, &extra)
 }
 
 fn acked(out: &Output) -> u64 {

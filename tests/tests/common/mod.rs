@@ -156,12 +156,27 @@ pub fn edge(args: &[&str]) -> Output {
 }
 
 pub fn stream(cloud: &Cloud, dump: &Path, token: &Path, run_id: u64) -> Output {
-    edge(&[
+    stream_with(cloud, dump, token, run_id, &[])
+}
+
+/// [`stream`] with more `semlink-edge stream` flags.
+pub fn stream_with(
+    cloud: &Cloud,
+    dump: &Path,
+    token: &Path,
+    run_id: u64,
+    extra: &[&str],
+) -> Output {
+    let run_id = run_id.to_string();
+    let mut args = vec![
         "stream",
         "--dump",
         dump.to_str().expect("utf-8 path"),
         "--cloud",
-        &cloud.url(),
+    ];
+    let url = cloud.url();
+    args.push(&url);
+    args.extend([
         "--token-file",
         token.to_str().expect("utf-8 path"),
         "--codec",
@@ -169,7 +184,9 @@ pub fn stream(cloud: &Cloud, dump: &Path, token: &Path, run_id: u64) -> Output {
         "--pace",
         "fast",
         "--run-id",
-        &run_id.to_string(),
+        &run_id,
         "--json",
-    ])
+    ]);
+    args.extend(extra);
+    edge(&args)
 }
