@@ -107,6 +107,7 @@ impl Pipelines {
             recorder,
             localizer,
             last_sequence,
+            retry_from: None,
             metrics: Arc::clone(&self.metrics),
         };
         std::thread::Builder::new()
@@ -158,6 +159,13 @@ struct RunWorker {
     recorder: DumpRecorder,
     localizer: Option<std::sync::mpsc::SyncSender<localize::LocalizerInput>>,
     last_sequence: Arc<AtomicU64>,
+    /// The lowest sequence answered RETRY and not stored since, and the session
+    /// it was sent in. Later frames of that session (in flight before the edge
+    /// heard) are answered RETRY too, so that nothing above a gap is stored and
+    /// `last_sequence` keeps meaning "all up to here is held". The edge re-sends
+    /// lowest first, so a later session that starts above it no longer has the
+    /// frame (its live queue dropped it): the gap is then accepted.
+    retry_from: Option<(u64, Arc<SessionStats>)>,
     metrics: Arc<Metrics>,
 }
 
@@ -201,15 +209,37 @@ impl RunWorker {
             self.metrics.frame("duplicate");
             return ack;
         }
+        if let Some((first, session)) = &self.retry_from {
+            if sequence > *first {
+                if Arc::ptr_eq(session, &job.stats) {
+                    ack.status = pb::AckStatus::Retry as i32;
+                    ack.detail = format!("frame {first} is not stored yet: send it first");
+                    self.metrics.frame("retry");
+                    return ack;
+                }
+                tracing::warn!(
+                    missing = *first,
+                    sequence,
+                    "the edge did not send the frame again: accepting the gap"
+                );
+                self.retry_from = None;
+            }
+        }
         match self.decode_align_record(job) {
             Ok(decode_us) => {
                 ack.decode_us = decode_us;
+                self.retry_from = None;
                 self.last_sequence.store(sequence, Ordering::Relaxed);
                 job.stats.frames_ok.fetch_add(1, Ordering::Relaxed);
                 self.metrics.frame("ok");
             }
             Err(e) if e.is_retryable() => {
                 tracing::error!(sequence, error = %e, "could not hold frame: asking the edge to re-send it");
+                let first = self
+                    .retry_from
+                    .as_ref()
+                    .map_or(sequence, |(f, _)| (*f).min(sequence));
+                self.retry_from = Some((first, Arc::clone(&job.stats)));
                 ack.status = pb::AckStatus::Retry as i32;
                 ack.detail = e.to_string();
                 self.metrics.frame("retry");
