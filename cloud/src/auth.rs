@@ -16,20 +16,17 @@ fn same_bytes(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-fn sha256(token: &str) -> Vec<u8> {
-    hex_to_bytes(&sha256_hex(token.as_bytes())).unwrap_or_default()
-}
-
 /// `robot_id sha256_hex_of_token` per line; `#` starts a comment.
 #[derive(Debug, Default, Clone)]
 pub struct RobotTokens {
-    entries: Vec<(String, Vec<u8>)>,
+    /// Robot and the lowercase hex SHA-256 of its token.
+    entries: Vec<(String, String)>,
 }
 
 impl RobotTokens {
     /// Errors name the line, so an operator can fix the file.
     pub fn parse(text: &str) -> Result<Self, String> {
-        let mut entries: Vec<(String, Vec<u8>)> = Vec::new();
+        let mut entries: Vec<(String, String)> = Vec::new();
         for (n, line) in text.lines().enumerate() {
             let line = line.split('#').next().unwrap_or("").trim();
             if line.is_empty() {
@@ -43,15 +40,15 @@ impl RobotTokens {
                     fields.len()
                 ));
             };
-            let hash = hex_to_bytes(&hash.to_ascii_lowercase())
-                .filter(|h| h.len() == 32)
-                .ok_or_else(|| {
-                    format!(
-                        "line {}: `{hash}` is not a SHA-256 (64 hex digits); \
+            let given = hash;
+            let hash = given.to_ascii_lowercase();
+            if hex_to_bytes(&hash).is_none_or(|h| h.len() != 32) {
+                return Err(format!(
+                    "line {}: `{given}` is not a SHA-256 (64 hex digits); \
                          write `sha256sum` of the token, not the token",
-                        n + 1
-                    )
-                })?;
+                    n + 1
+                ));
+            }
             if entries.iter().any(|(_, h)| *h == hash) {
                 return Err(format!(
                     "line {}: this token hash is already given to another robot",
@@ -79,11 +76,11 @@ impl RobotTokens {
 
     /// The robot whose token this is.
     fn robot_of(&self, token: &str) -> Option<&str> {
-        let hash = sha256(token);
+        let hash = sha256_hex(token.as_bytes());
         // Every entry is compared, so the time says nothing about which matched.
         let mut found = None;
         for (robot, h) in &self.entries {
-            if same_bytes(&hash, h) {
+            if same_bytes(hash.as_bytes(), h.as_bytes()) {
                 found = Some(robot.as_str());
             }
         }
@@ -136,20 +133,17 @@ impl TokenAuth {
         Ok(auth)
     }
 
-    pub fn robot_tokens_file(&self) -> Option<&Path> {
-        self.robots_file.as_deref()
-    }
-
     /// Re-reads the robot-token file (SIGHUP). On an error the tokens in use
-    /// stay as they were. Returns how many robots it now holds.
-    pub fn reload(&self) -> CloudResult<usize> {
+    /// stay as they were. Returns how many robots it now holds, `None` when
+    /// there is no robot-token file.
+    pub fn reload(&self) -> CloudResult<Option<usize>> {
         let (Some(robots), Some(path)) = (&self.robots, &self.robots_file) else {
-            return Ok(0);
+            return Ok(None);
         };
         let fresh = RobotTokens::load(path)?;
         let n = fresh.len();
         *robots.write().unwrap_or_else(|e| e.into_inner()) = fresh;
-        Ok(n)
+        Ok(Some(n))
     }
 
     fn access(&self, token: &str) -> Option<Access> {
@@ -258,7 +252,7 @@ mod tests {
 
         // SIGHUP: the new file is taken; a broken one leaves the tokens as they were.
         std::fs::write(&file, line("r1", "tok-1") + &line("r2", "tok-2")).unwrap();
-        assert_eq!(auth.reload().unwrap(), 2);
+        assert_eq!(auth.reload().unwrap(), Some(2));
         assert!(auth.authorize(&md, "tok-2", "r2").is_ok());
         std::fs::write(&file, "r3 not-a-hash\n").unwrap();
         let e = auth.reload().unwrap_err().to_string();

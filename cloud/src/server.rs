@@ -109,12 +109,9 @@ fn reload_on_sighup(auth: TokenAuth) {
     };
     tokio::spawn(async move {
         while hangups.recv().await.is_some() {
-            if auth.robot_tokens_file().is_none() {
-                tracing::info!("SIGHUP: no --robot-tokens file to reload");
-                continue;
-            }
             match auth.reload() {
-                Ok(robots) => tracing::info!(robots, "SIGHUP: robot tokens reloaded"),
+                Ok(None) => tracing::info!("SIGHUP: no --robot-tokens file to reload"),
+                Ok(Some(robots)) => tracing::info!(robots, "SIGHUP: robot tokens reloaded"),
                 Err(e) => {
                     tracing::error!(error = %e, "SIGHUP: robot tokens not reloaded, keeping the previous ones")
                 }

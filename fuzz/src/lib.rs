@@ -55,10 +55,14 @@ pub fn depth_seed(payload: &pb::DepthPayload) -> Vec<u8> {
 }
 
 pub fn depth(data: &[u8]) {
-    let Some(payload) = depth_input(data) else {
-        return;
-    };
-    if let Ok(img) = DepthCodecKind::decode(&payload) {
+    if let Some(payload) = depth_input(data) {
+        decode_depth(&payload);
+    }
+}
+
+/// A depth payload decodes to the size it declares, or is an error.
+fn decode_depth(payload: &pb::DepthPayload) {
+    if let Ok(img) = DepthCodecKind::decode(payload) {
         assert_eq!(img.dimensions(), (payload.width, payload.height));
     }
 }
@@ -91,9 +95,7 @@ pub fn uplink(data: &[u8]) {
     }
     if let Some(d) = frame.depth.as_ref() {
         if d.width <= MAX_FUZZ_SIDE && d.height <= MAX_FUZZ_SIDE {
-            if let Ok(img) = DepthCodecKind::decode(d) {
-                assert_eq!(img.dimensions(), (d.width, d.height));
-            }
+            decode_depth(d);
         }
     }
     if let Some(c) = &frame.color {

@@ -196,12 +196,7 @@ impl RunWorker {
             Some(_) => None,
         };
         if let Some(why) = malformed {
-            tracing::warn!(why, "rejecting frame");
-            ack.status = pb::AckStatus::Rejected as i32;
-            ack.detail = why.into();
-            job.stats.frames_rejected.fetch_add(1, Ordering::Relaxed);
-            self.metrics.frame("rejected");
-            return ack;
+            return self.rejected(job, ack, why.into());
         }
         if sequence <= self.last_sequence.load(Ordering::Relaxed) {
             ack.status = pb::AckStatus::Duplicate as i32;
@@ -212,10 +207,8 @@ impl RunWorker {
         if let Some((first, session)) = &self.retry_from {
             if sequence > *first {
                 if Arc::ptr_eq(session, &job.stats) {
-                    ack.status = pb::AckStatus::Retry as i32;
-                    ack.detail = format!("frame {first} is not stored yet: send it first");
-                    self.metrics.frame("retry");
-                    return ack;
+                    let why = format!("frame {first} is not stored yet: send it first");
+                    return self.retry(ack, why);
                 }
                 tracing::warn!(
                     missing = *first,
@@ -240,18 +233,28 @@ impl RunWorker {
                     .as_ref()
                     .map_or(sequence, |(f, _)| (*f).min(sequence));
                 self.retry_from = Some((first, Arc::clone(&job.stats)));
-                ack.status = pb::AckStatus::Retry as i32;
-                ack.detail = e.to_string();
-                self.metrics.frame("retry");
+                return self.retry(ack, e.to_string());
             }
-            Err(e) => {
-                tracing::warn!(sequence, error = %e, "rejecting frame");
-                ack.status = pb::AckStatus::Rejected as i32;
-                ack.detail = e.to_string();
-                job.stats.frames_rejected.fetch_add(1, Ordering::Relaxed);
-                self.metrics.frame("rejected");
-            }
+            Err(e) => return self.rejected(job, ack, e.to_string()),
         }
+        ack
+    }
+
+    /// Final: the frame is malformed; sending it again gives the same answer.
+    fn rejected(&self, job: &Job, mut ack: pb::FrameAck, why: String) -> pb::FrameAck {
+        tracing::warn!(sequence = ack.sequence, %why, "rejecting frame");
+        ack.status = pb::AckStatus::Rejected as i32;
+        ack.detail = why;
+        job.stats.frames_rejected.fetch_add(1, Ordering::Relaxed);
+        self.metrics.frame("rejected");
+        ack
+    }
+
+    /// Not stored now: the edge keeps the frame and sends it again.
+    fn retry(&self, mut ack: pb::FrameAck, why: String) -> pb::FrameAck {
+        ack.status = pb::AckStatus::Retry as i32;
+        ack.detail = why;
+        self.metrics.frame("retry");
         ack
     }
 
