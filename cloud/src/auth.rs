@@ -191,6 +191,15 @@ impl TokenAuth {
         }
     }
 
+    /// What a token presented over HTTP opens: the `authorization: Bearer` header,
+    /// else a `token` query parameter (a browser's EventSource cannot set headers).
+    pub fn http_access(&self, header: Option<&str>, query_token: Option<&str>) -> Option<Access> {
+        let token = header
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .or(query_token)?;
+        self.access(token)
+    }
+
     /// Any valid token, from an HTTP `authorization` header value.
     pub fn check_header(&self, value: Option<&str>) -> bool {
         value

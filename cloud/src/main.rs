@@ -44,6 +44,22 @@ enum Command {
         /// Track each run (localization thread) and write its trajectory.txt.
         #[arg(long)]
         localize: bool,
+        /// Build each run's semantic map live (localization, segmentation, fusion; implies
+        /// --localize): served at /runs/<robot>/<run>/map.{ply,ot,png} and in the viewer at /.
+        #[arg(long)]
+        map: bool,
+        #[command(flatten)]
+        seg: semlink_cloud::segment::SegmenterChoice,
+        /// Voxel size of the live map (`--map`).
+        #[arg(long, default_value_t = 0.05)]
+        resolution_m: f64,
+        /// Depth readings farther than this are not mapped (`--map`).
+        #[arg(long, default_value_t = 4.0)]
+        max_depth_m: f64,
+        /// When segmentation is behind (`--map`): `newest` skips to the newest frame,
+        /// `every-frame` makes the stream wait so that every frame is mapped.
+        #[arg(long, value_enum, default_value = "newest")]
+        map_policy: semlink_cloud::pipeline::live_map::MapPolicy,
         /// Seconds without a session after which a run is finished: its worker
         /// ends and its final trajectory is written (a later reconnect starts afresh).
         #[arg(long, default_value_t = 60)]
@@ -285,8 +301,32 @@ fn main() -> Result<()> {
             max_diff_ms,
             models,
             localize,
+            map,
+            seg,
+            resolution_m,
+            max_depth_m,
+            map_policy,
             run_idle_s,
         } => {
+            if !(0.005..=1.0).contains(&resolution_m) {
+                bail!("--resolution-m must be within 0.005..1");
+            }
+            if !(0.1..=100.0).contains(&max_depth_m) {
+                bail!("--max-depth-m must be within 0.1..100");
+            }
+            let map = map.then_some(semlink_cloud::pipeline::live_map::MapSettings {
+                segmenter: seg,
+                resolution_m,
+                max_depth_m,
+                policy: map_policy,
+            });
+            if let Some(settings) = &map {
+                // Fail at start, not at the first robot's first frame.
+                settings
+                    .segmenter
+                    .load()
+                    .context("--map: cannot load the segmentation model")?;
+            }
             let token = match &token_file {
                 Some(f) => {
                     let token = std::fs::read_to_string(f)
@@ -329,6 +369,7 @@ fn main() -> Result<()> {
                     max_diff_ns: (max_diff_ms * 1e6) as u64,
                     models,
                     localize,
+                    map,
                     run_idle: std::time::Duration::from_secs(run_idle_s),
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")

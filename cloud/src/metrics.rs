@@ -8,6 +8,12 @@ use prometheus_client::metrics::histogram::{exponential_buckets, Histogram};
 use prometheus_client::registry::Registry;
 
 type Labels = Vec<(String, String)>;
+type HistogramFamily = Family<Labels, Histogram, fn() -> Histogram>;
+
+fn stage_histogram() -> Histogram {
+    // 1 ms .. ~16 s: tracking takes tens of ms, mapping lag up to seconds.
+    Histogram::new(exponential_buckets(0.001, 2.0, 15))
+}
 
 pub struct Metrics {
     registry: Registry,
@@ -19,6 +25,11 @@ pub struct Metrics {
     /// Set from the session registry when `/metrics` is read.
     pub sessions_active: Gauge,
     pub sessions: Family<Labels, Counter>,
+    /// Per-stage time per frame (track, segment) and mapping lag (`map_lag`).
+    pub stage_seconds: HistogramFamily,
+    pub stage_skipped: Family<Labels, Counter>,
+    /// Frames waiting in each stage over all live runs; set when `/metrics` is read.
+    pub stage_queue: Family<Labels, Gauge>,
 }
 
 impl Default for Metrics {
@@ -37,6 +48,24 @@ impl Metrics {
         let unpaired = Counter::default();
         let sessions_active = Gauge::default();
         let sessions = Family::<Labels, Counter>::default();
+        let stage_seconds: HistogramFamily = Family::new_with_constructor(stage_histogram);
+        let stage_skipped = Family::<Labels, Counter>::default();
+        let stage_queue = Family::<Labels, Gauge>::default();
+        registry.register(
+            "stage_seconds",
+            "Per frame: tracking and segmentation time, and mapping lag (received to in the map), by stage",
+            stage_seconds.clone(),
+        );
+        registry.register(
+            "stage_skipped_frames",
+            "Frames a stage left out to keep up (segmentation: a newer frame replaced it)",
+            stage_skipped.clone(),
+        );
+        registry.register(
+            "stage_queue_frames",
+            "Frames waiting in a stage, over all live runs",
+            stage_queue.clone(),
+        );
         registry.register(
             "frames",
             "Frames received, by outcome (ok, duplicate, rejected)",
@@ -81,7 +110,30 @@ impl Metrics {
             unpaired,
             sessions_active,
             sessions,
+            stage_seconds,
+            stage_skipped,
+            stage_queue,
         }
+    }
+
+    fn stage(stage: &str) -> Labels {
+        vec![("stage".into(), stage.into())]
+    }
+
+    pub fn stage_time(&self, stage: &str, seconds: f64) {
+        self.stage_seconds
+            .get_or_create(&Self::stage(stage))
+            .observe(seconds);
+    }
+
+    pub fn stage_skip(&self, stage: &str) {
+        self.stage_skipped.get_or_create(&Self::stage(stage)).inc();
+    }
+
+    pub fn stage_queue(&self, stage: &str, frames: u64) {
+        self.stage_queue
+            .get_or_create(&Self::stage(stage))
+            .set(i64::try_from(frames).unwrap_or(i64::MAX));
     }
 
     pub fn frame(&self, outcome: &str) {

@@ -14,6 +14,7 @@ use crate::codec::learned::CodecCache;
 use crate::ingest::UplinkService;
 use crate::metrics::Metrics;
 use crate::models::ModelDir;
+use crate::pipeline::live_map::MapSettings;
 use crate::pipeline::Pipelines;
 use crate::session::SessionRegistry;
 use crate::{CloudError, CloudResult};
@@ -30,6 +31,8 @@ pub struct ServerConfig {
     pub models: Option<PathBuf>,
     /// Track every run's frames and write OUT/<robot>/run-<id>/trajectory.txt.
     pub localize: bool,
+    /// Also segment every run and fuse it into a live semantic map (implies `localize`).
+    pub map: Option<MapSettings>,
     /// A run no session has fed for this long is finished (its worker ends).
     pub run_idle: std::time::Duration,
 }
@@ -45,12 +48,15 @@ pub async fn serve(
         .map_err(|e| CloudError::Internal(format!("{}: {e}", cfg.out.display())))?;
     let metrics = Arc::new(Metrics::new());
     let sessions = Arc::new(SessionRegistry::default());
-    let pipelines = Arc::new(Pipelines::new(
-        cfg.out.clone(),
-        cfg.max_diff_ns,
-        Arc::clone(&metrics),
-        cfg.localize,
-    ));
+    let pipelines = Arc::new(
+        Pipelines::new(
+            cfg.out.clone(),
+            cfg.max_diff_ns,
+            Arc::clone(&metrics),
+            cfg.localize,
+        )
+        .with_map(cfg.map.clone()),
+    );
     {
         let pipelines = Arc::clone(&pipelines);
         let idle = cfg.run_idle;
@@ -63,7 +69,7 @@ pub async fn serve(
     }
     let uplink = UplinkService {
         auth: auth.clone(),
-        pipelines,
+        pipelines: Arc::clone(&pipelines),
         sessions: Arc::clone(&sessions),
         metrics: Arc::clone(&metrics),
         codecs: cfg.models.clone().map(|dir| Arc::new(CodecCache::new(dir))),
@@ -77,6 +83,7 @@ pub async fn serve(
         metrics,
         auth: Some(auth),
         models,
+        pipelines: Some(pipelines),
     })
     .merge(grpc);
     let listener = TcpListener::bind(cfg.listen)

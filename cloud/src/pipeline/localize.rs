@@ -19,6 +19,7 @@ pub struct LocalizerInput {
     pub intrinsics: Intrinsics,
 }
 
+#[derive(Clone)]
 pub enum LocalizerEvent {
     /// One per input frame, in order: its pose, or why it is lost.
     Pose(TrackOutput),

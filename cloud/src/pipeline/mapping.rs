@@ -1,12 +1,15 @@
 //! The segmentation and mapping threads (the paper's Section III-D), beside localization:
 //! decoded frames go to the tracker and to the segmenter at once; the mapper takes each
-//! frame's labelled scan and its pose, both in frame order, and inserts it. Bounded
-//! channels throughout: a slow stage slows its feeder, no frame is skipped unseen.
+//! frame's labelled scan and its pose, both in frame order, and inserts it. Offline the
+//! channels are bounded throughout (a slow stage slows its feeder); the live service feeds
+//! segmentation from a newest-wins slot instead (`live_map`), so that it never holds up
+//! tracking. A [`MapObserver`] sees the map after each frame: the live service publishes
+//! it from there.
 
-use std::sync::mpsc::{self, Receiver, SyncSender};
-use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use semlink_nn::segment::Segmenter;
 use semlink_proto::Intrinsics;
@@ -54,15 +57,43 @@ pub fn spawn_segmentation(
     capacity: usize,
 ) -> std::io::Result<Segmentation> {
     let (input, rx) = mpsc::sync_channel::<SegmentInput>(capacity);
+    let (output, thread) = spawn_segmentation_from(
+        segmenter,
+        max_depth_m,
+        voxel_m,
+        rx.into_iter(),
+        capacity,
+        false,
+    )?;
+    Ok(Segmentation {
+        input,
+        output,
+        thread,
+    })
+}
+
+/// The segmentation thread over any source of frames (a channel, the live slot); it
+/// ends when the source does. `background`: below tracking's priority (live service).
+pub fn spawn_segmentation_from(
+    segmenter: Box<dyn Segmenter>,
+    max_depth_m: f64,
+    voxel_m: f64,
+    frames: impl Iterator<Item = SegmentInput> + Send + 'static,
+    capacity: usize,
+    background: bool,
+) -> std::io::Result<(Receiver<CloudResult<SegmentedFrame>>, JoinHandle<()>)> {
     let (tx, output) = mpsc::sync_channel(capacity);
     let thread = std::thread::Builder::new()
         .name("segmentation".into())
         .spawn(move || {
+            if background {
+                super::priority::background_thread();
+            }
             // OpenMP's thread count is per thread: set it here, where libtorch runs, or
             // its two spinning OpenMP workers take the tracker's core.
             tch::set_num_threads(1);
             let mut camera: Option<(Camera, UndistortGrid, Intrinsics)> = None;
-            for job in rx {
+            for job in frames {
                 let frame = &job.frame;
                 let fresh = camera.as_ref().is_none_or(|(c, _, k)| {
                     *k != job.intrinsics || c.width != frame.width() || c.height != frame.height()
@@ -111,11 +142,7 @@ pub fn spawn_segmentation(
                 }
             }
         })?;
-    Ok(Segmentation {
-        input,
-        output,
-        thread,
-    })
+    Ok((output, thread))
 }
 
 /// Where the mapper's poses come from.
@@ -148,76 +175,149 @@ pub struct MappingResult {
     pub loops_closed: usize,
 }
 
+/// What sees the map as it grows (the live service's feed and snapshots).
+pub trait MapObserver: Send {
+    /// After each frame (inserted, or left out for want of a pose).
+    fn frame(&mut self, _mapper: &Mapper, _frame: &MappedFrame) {}
+    /// After a loop closure moved keyframes (and the map with them).
+    fn moved(&mut self, _mapper: &Mapper) {}
+    /// No frame for a while: a chance to publish what is pending.
+    fn idle(&mut self, _mapper: &Mapper) {}
+    /// The input ended; the final trajectory when the localizer gave one.
+    fn finished(&mut self, _mapper: &Mapper, _trajectory: Option<&[StampedPose]>) {}
+}
+
+/// The offline commands watch nothing: they read the result at the end.
+pub struct NoObserver;
+impl MapObserver for NoObserver {}
+
+/// A map the mapping thread writes and others read (HTTP snapshots), one at a time.
+pub type SharedMapper = Arc<Mutex<Mapper>>;
+
+fn lock(mapper: &SharedMapper) -> std::sync::MutexGuard<'_, Mapper> {
+    mapper.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// How often an idle mapping thread tells its observer.
+const IDLE_TICK: Duration = Duration::from_millis(250);
+
 /// Starts the mapping thread; it returns the map when the segmentation output ends.
 pub fn spawn_mapping(
-    mut mapper: Mapper,
+    mapper: Mapper,
     scans: Receiver<CloudResult<SegmentedFrame>>,
     poses: PoseSource,
 ) -> std::io::Result<JoinHandle<CloudResult<MappingResult>>> {
+    let shared = Arc::new(Mutex::new(mapper));
     std::thread::Builder::new()
         .name("mapping".into())
         .spawn(move || {
-            let mut frames = Vec::new();
-            let mut trajectory = None;
-            let mut loops_closed = 0;
-            let given: std::collections::HashMap<u64, StampedPose> = match &poses {
-                PoseSource::Given(v) => v.iter().map(|p| (p.stamp_ns, *p)).collect(),
-                PoseSource::Localizer(_) => Default::default(),
-            };
-            for seg in scans {
-                let seg = seg?;
-                let pose = match &poses {
-                    PoseSource::Given(_) => given.get(&seg.stamp_ns).map(|p| FramePose {
-                        world_from_camera: p.world_from_camera,
-                        anchor: None,
-                    }),
-                    PoseSource::Localizer(events) => {
-                        let mut state = LocalizerState {
-                            mapper: &mut mapper,
-                            trajectory: &mut trajectory,
-                            loops_closed: &mut loops_closed,
-                        };
-                        next_pose(events, seg.stamp_ns, &mut state)?
-                    }
-                };
-                let (update, update_ms) = match pose {
-                    Some(p) => {
-                        let u = mapper.insert(seg.scan, p)?;
-                        (u, Some(seg.received.elapsed().as_secs_f64() * 1e3))
-                    }
-                    None => (MapUpdate::default(), None),
-                };
-                frames.push(MappedFrame {
-                    stamp_ns: seg.stamp_ns,
-                    update_ms,
-                    segment_ms: seg.segment_ms,
-                    labelled_after_ms: seg.labelled_after_ms,
-                    update,
-                    labels: seg.labels,
-                    grid: seg.grid,
-                    world_from_camera: pose.map(|p| p.world_from_camera),
-                });
-            }
-            if let PoseSource::Localizer(events) = &poses {
-                let mut state = LocalizerState {
-                    mapper: &mut mapper,
-                    trajectory: &mut trajectory,
-                    loops_closed: &mut loops_closed,
-                };
-                drain(events, &mut state)?;
-            }
+            let run = run_mapping(&shared, scans, poses, &mut NoObserver, true)?;
+            let mapper = Arc::try_unwrap(shared)
+                .map_err(|_| CloudError::Internal("the map is still shared".into()))?
+                .into_inner()
+                .unwrap_or_else(PoisonError::into_inner);
             Ok(MappingResult {
                 mapper,
-                frames,
-                trajectory,
-                loops_closed,
+                frames: run.frames,
+                trajectory: run.trajectory,
+                loops_closed: run.loops_closed,
             })
         })
 }
 
+/// What a mapping run gives besides the map.
+pub struct MappingRun {
+    /// Every frame, when kept (offline; the live service keeps none: runs are long).
+    pub frames: Vec<MappedFrame>,
+    pub trajectory: Option<Vec<StampedPose>>,
+    pub loops_closed: usize,
+}
+
+/// The mapping loop, on the caller's thread: labelled scans in frame order, each with
+/// its pose, into the map until the segmentation output ends.
+pub fn run_mapping(
+    mapper: &SharedMapper,
+    scans: Receiver<CloudResult<SegmentedFrame>>,
+    poses: PoseSource,
+    observer: &mut dyn MapObserver,
+    keep_frames: bool,
+) -> CloudResult<MappingRun> {
+    let mut frames = Vec::new();
+    let mut trajectory = None;
+    let mut loops_closed = 0;
+    let given: std::collections::HashMap<u64, StampedPose> = match &poses {
+        PoseSource::Given(v) => v.iter().map(|p| (p.stamp_ns, *p)).collect(),
+        PoseSource::Localizer(_) => Default::default(),
+    };
+    loop {
+        let seg = match scans.recv_timeout(IDLE_TICK) {
+            Ok(seg) => seg?,
+            Err(RecvTimeoutError::Timeout) => {
+                observer.idle(&lock(mapper));
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let pose = match &poses {
+            PoseSource::Given(_) => given.get(&seg.stamp_ns).map(|p| FramePose {
+                world_from_camera: p.world_from_camera,
+                anchor: None,
+            }),
+            PoseSource::Localizer(events) => {
+                let mut state = LocalizerState {
+                    mapper,
+                    observer: &mut *observer,
+                    trajectory: &mut trajectory,
+                    loops_closed: &mut loops_closed,
+                };
+                next_pose(events, seg.stamp_ns, &mut state)?
+            }
+        };
+        let mut map = lock(mapper);
+        let (update, update_ms) = match pose {
+            Some(p) => {
+                let u = map.insert(seg.scan, p)?;
+                (u, Some(seg.received.elapsed().as_secs_f64() * 1e3))
+            }
+            None => (MapUpdate::default(), None),
+        };
+        let frame = MappedFrame {
+            stamp_ns: seg.stamp_ns,
+            update_ms,
+            segment_ms: seg.segment_ms,
+            labelled_after_ms: seg.labelled_after_ms,
+            update,
+            labels: seg.labels,
+            grid: seg.grid,
+            world_from_camera: pose.map(|p| p.world_from_camera),
+        };
+        observer.frame(&map, &frame);
+        drop(map);
+        if keep_frames {
+            frames.push(frame);
+        }
+    }
+    if let PoseSource::Localizer(events) = &poses {
+        let mut state = LocalizerState {
+            mapper,
+            observer: &mut *observer,
+            trajectory: &mut trajectory,
+            loops_closed: &mut loops_closed,
+        };
+        drain(events, &mut state)?;
+    }
+    observer.finished(&lock(mapper), trajectory.as_deref());
+    Ok(MappingRun {
+        frames,
+        trajectory,
+        loops_closed,
+    })
+}
+
 /// What the mapper keeps of the localizer's events besides poses.
 struct LocalizerState<'a> {
-    mapper: &'a mut Mapper,
+    mapper: &'a SharedMapper,
+    observer: &'a mut dyn MapObserver,
     trajectory: &'a mut Option<Vec<StampedPose>>,
     loops_closed: &'a mut usize,
 }
@@ -228,7 +328,9 @@ impl LocalizerState<'_> {
         match ev {
             LocalizerEvent::Pose(p) => return Ok(Some(p)),
             LocalizerEvent::KeyframesMoved(kf) => {
-                self.mapper.keyframes_moved(&kf)?;
+                let mut map = lock(self.mapper);
+                map.keyframes_moved(&kf)?;
+                self.observer.moved(&map);
             }
             LocalizerEvent::Finished {
                 trajectory,

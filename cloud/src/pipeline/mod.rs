@@ -4,15 +4,20 @@
 //! and answers each frame with an ack; with localization on, each aligned
 //! frame also goes to the run's localization thread (bounded: a slow tracker
 //! slows the acks rather than skip frames), whose poses land in the run's
-//! `trajectory.txt`. Shutdown: the worker ends when every sender is dropped,
-//! flushing the aligner.
+//! `trajectory.txt`; with mapping on, to segmentation and the run's live map too
+//! ([`live_map`]). Each run has a [`RunView`] the HTTP API reads. Shutdown: the
+//! worker ends when every sender is dropped, flushing the aligner.
 
+pub mod live_map;
 pub mod localize;
 pub mod map_eval;
+pub mod map_feed;
 pub mod mapping;
 pub mod offline;
 pub mod offline_map;
+pub mod priority;
 pub mod replay;
+pub mod run_view;
 pub mod trajectory_writer;
 
 use std::collections::HashMap;
@@ -26,11 +31,17 @@ use tokio::sync::mpsc;
 
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
-use crate::localize::TrackerConfig;
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
 use crate::{CloudError, CloudResult};
+use live_map::{LiveInputs, MapPolicy, MapSettings};
+use mapping::SegmentInput;
+use run_view::RunView;
+
+/// Finished runs whose view (and live map) stays in memory for the API; older ones
+/// are forgotten (their files stay on disk).
+pub const FINISHED_RUNS_KEPT: usize = 16;
 
 pub struct Job {
     pub frame: pb::Frame,
@@ -52,7 +63,10 @@ pub struct Pipelines {
     max_diff_ns: u64,
     metrics: Arc<Metrics>,
     localize: bool,
+    map: Option<MapSettings>,
     runs: Mutex<HashMap<(String, u64), RunEntry>>,
+    /// Every run's view, live and recently finished, in start order.
+    views: Mutex<Vec<Arc<RunView>>>,
 }
 
 /// A run's worker, how many sessions feed it, and since when none has.
@@ -69,8 +83,53 @@ impl Pipelines {
             max_diff_ns,
             metrics,
             localize,
+            map: None,
             runs: Mutex::new(HashMap::new()),
+            views: Mutex::new(Vec::new()),
         }
+    }
+
+    /// Every run also segmented and fused into a live map (implies localization).
+    pub fn with_map(mut self, map: Option<MapSettings>) -> Self {
+        self.localize |= map.is_some();
+        self.map = map;
+        self
+    }
+
+    /// The views of live and recently finished runs, in start order.
+    pub fn views(&self) -> Vec<Arc<RunView>> {
+        self.views.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    pub fn view(&self, robot_id: &str, run_id: u64) -> Option<Arc<RunView>> {
+        self.views()
+            .into_iter()
+            .rev()
+            .find(|v| v.robot_id == robot_id && v.run_id == run_id)
+    }
+
+    /// Frames waiting per stage over the live runs, into `/metrics`.
+    pub fn update_queue_metrics(&self) {
+        let (mut tracking, mut segmentation) = (0, 0);
+        for v in self.views().iter().filter(|v| !v.is_finished()) {
+            let q = v.queue_depths();
+            tracking += q.tracking;
+            segmentation += q.segmentation;
+        }
+        self.metrics.stage_queue("tracking", tracking);
+        self.metrics.stage_queue("segmentation", segmentation);
+    }
+
+    fn remember(&self, view: &Arc<RunView>) {
+        let mut views = self.views.lock().unwrap_or_else(|e| e.into_inner());
+        views.push(Arc::clone(view));
+        let finished = views.iter().filter(|v| v.is_finished()).count();
+        let mut forget = finished.saturating_sub(FINISHED_RUNS_KEPT);
+        views.retain(|v| {
+            let drop = forget > 0 && v.is_finished();
+            forget -= usize::from(drop);
+            !drop
+        });
     }
 
     /// The worker of this edge run, started on first use; a reconnecting
@@ -92,20 +151,31 @@ impl Pipelines {
             last_sequence: Arc::clone(&last_sequence),
             dump_dir: recorder.dir().to_path_buf(),
         };
-        let localizer = if self.localize {
-            let loc = localize::spawn(TrackerConfig::default(), 8)
-                .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
-            trajectory_writer::spawn(handle.dump_dir.clone(), loc.events)
-                .map_err(|e| CloudError::Internal(format!("cannot start localization: {e}")))?;
-            Some(loc.input)
+        let (live, segmenter) = match &self.map {
+            Some(settings) => {
+                let (live, segmenter) = live_map::live_map(settings)?;
+                (Some(live), Some((settings, segmenter)))
+            }
+            None => (None, None),
+        };
+        let view = Arc::new(RunView::new(
+            (robot_id, run_id),
+            handle.dump_dir.clone(),
+            (self.localize, live),
+            Arc::clone(&self.metrics),
+        ));
+        let live = if self.localize {
+            Some(live_map::spawn(Arc::clone(&view), segmenter)?)
         } else {
             None
         };
+        self.remember(&view);
         let worker = RunWorker {
             decoder: None,
             aligner: FrameAligner::new(self.max_diff_ns),
             recorder,
-            localizer,
+            live,
+            view,
             last_sequence,
             retry_from: None,
             metrics: Arc::clone(&self.metrics),
@@ -157,7 +227,8 @@ struct RunWorker {
     decoder: Option<(Arc<SessionFormat>, FrameDecoder)>,
     aligner: FrameAligner,
     recorder: DumpRecorder,
-    localizer: Option<std::sync::mpsc::SyncSender<localize::LocalizerInput>>,
+    live: Option<LiveInputs>,
+    view: Arc<RunView>,
     last_sequence: Arc<AtomicU64>,
     /// The lowest sequence answered RETRY and not stored since, and the session
     /// it was sent in. Later frames of that session (in flight before the edge
@@ -178,9 +249,13 @@ impl RunWorker {
         }
         let n = self.aligner.flush();
         self.metrics.unpaired.inc_by(n);
+        // Closing the inputs ends localization, then segmentation and mapping.
+        drop(self.live.take());
+        self.view.finish();
     }
 
     fn process(&mut self, job: &Job) -> pb::FrameAck {
+        let received = Instant::now();
         let sequence = job.frame.header.as_ref().map_or(0, |h| h.sequence);
         let mut ack = pb::FrameAck {
             sequence,
@@ -218,9 +293,10 @@ impl RunWorker {
                 self.retry_from = None;
             }
         }
-        match self.decode_align_record(job) {
+        match self.decode_align_record(job, received) {
             Ok(decode_us) => {
                 ack.decode_us = decode_us;
+                self.view.counts.received.fetch_add(1, Ordering::Relaxed);
                 self.retry_from = None;
                 self.last_sequence.store(sequence, Ordering::Relaxed);
                 job.stats.frames_ok.fetch_add(1, Ordering::Relaxed);
@@ -258,7 +334,7 @@ impl RunWorker {
         ack
     }
 
-    fn decode_align_record(&mut self, job: &Job) -> CloudResult<u32> {
+    fn decode_align_record(&mut self, job: &Job, received: Instant) -> CloudResult<u32> {
         let decoder = match &mut self.decoder {
             Some((format, decoder)) if Arc::ptr_eq(format, &job.format) => decoder,
             slot => {
@@ -292,16 +368,36 @@ impl RunWorker {
         let unpaired_before = self.aligner.unpaired();
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
-            if let Some(tx) = &self.localizer {
+            if let Some(live) = &self.live {
+                if let Some(slot) = &live.segmentation {
+                    let input = SegmentInput {
+                        frame: Arc::new(pair.clone()),
+                        intrinsics: decoded.intrinsics.clone(),
+                        received,
+                    };
+                    match live.policy {
+                        MapPolicy::Newest => {
+                            if slot.put(input).is_some() {
+                                let skipped = &self.view.counts.skipped_segmentation;
+                                skipped.fetch_add(1, Ordering::Relaxed);
+                                self.metrics.stage_skip("segmentation");
+                            }
+                        }
+                        MapPolicy::EveryFrame => slot.put_when_empty(input),
+                    }
+                    let waiting = u64::from(slot.is_full());
+                    let depth = &self.view.counts.segmentation_queue;
+                    depth.store(waiting, Ordering::Relaxed);
+                }
                 let input = localize::LocalizerInput {
                     frame: pair,
                     intrinsics: decoded.intrinsics.clone(),
                 };
-                if tx.send(input).is_err() {
+                if live.localizer.send(input).is_err() {
                     tracing::error!(
                         "the localization thread has ended; frames are no longer tracked"
                     );
-                    self.localizer = None;
+                    self.live = None;
                 }
             }
         }

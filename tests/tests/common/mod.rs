@@ -118,18 +118,26 @@ impl Cloud {
 
     /// Body of a plain HTTP/1.1 GET, `None` if the server is not answering.
     pub fn http_get(&self, path: &str) -> Option<String> {
+        self.http_get_bytes(path)
+            .and_then(|b| String::from_utf8(b).ok())
+    }
+
+    /// [`Self::http_get`] for binary bodies (a map file).
+    pub fn http_get_bytes(&self, path: &str) -> Option<Vec<u8>> {
         let mut s = TcpStream::connect(&self.addr).ok()?;
-        s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+        s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
         write!(
             s,
             "GET {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
             self.addr
         )
         .ok()?;
-        let mut text = String::new();
-        s.read_to_string(&mut text).ok()?;
-        let (head, body) = text.split_once("\r\n\r\n")?;
-        head.starts_with("HTTP/1.1 200").then(|| body.to_string())
+        let mut bytes = Vec::new();
+        s.read_to_end(&mut bytes).ok()?;
+        let split = bytes.windows(4).position(|w| w == b"\r\n\r\n")?;
+        bytes[..split]
+            .starts_with(b"HTTP/1.1 200")
+            .then(|| bytes[split + 4..].to_vec())
     }
 
     pub fn assert_alive(&mut self) {

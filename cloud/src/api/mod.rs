@@ -1,5 +1,9 @@
-//! HTTP API beside the gRPC ingest: `/healthz`, `/metrics`, `/sessions`, and
-//! `/models/<id>/<file>` (bearer token) for edges fetching their encoder.
+//! HTTP API beside the gRPC ingest: `/healthz`, `/metrics`, `/sessions`,
+//! `/models/<id>/<file>` (bearer token) for edges fetching their encoder, the runs
+//! ([`runs`]: status, map and trajectory, live feed) and the viewer at `/` ([`viewer`]).
+
+pub mod runs;
+pub mod viewer;
 
 use std::sync::Arc;
 
@@ -12,6 +16,7 @@ use axum::{Json, Router};
 use crate::auth::TokenAuth;
 use crate::metrics::Metrics;
 use crate::models::{ModelDir, ModelFileError};
+use crate::pipeline::Pipelines;
 use crate::session::{SessionRegistry, SessionView};
 
 #[derive(Clone)]
@@ -20,6 +25,7 @@ pub struct ApiState {
     pub metrics: Arc<Metrics>,
     pub auth: Option<TokenAuth>,
     pub models: Option<Arc<ModelDir>>,
+    pub pipelines: Option<Arc<Pipelines>>,
 }
 
 pub fn router(state: ApiState) -> Router {
@@ -28,6 +34,8 @@ pub fn router(state: ApiState) -> Router {
         .route("/metrics", get(metrics))
         .route("/sessions", get(sessions))
         .route("/models/{id}/{file}", get(model_file))
+        .merge(runs::router())
+        .merge(viewer::router())
         .with_state(state)
 }
 
@@ -36,6 +44,9 @@ async fn metrics(State(state): State<ApiState>) -> impl IntoResponse {
         .metrics
         .sessions_active
         .set(state.sessions.active() as i64);
+    if let Some(p) = &state.pipelines {
+        p.update_queue_metrics();
+    }
     (
         [(
             header::CONTENT_TYPE,
@@ -103,6 +114,7 @@ mod tests {
             metrics: Arc::new(Metrics::new()),
             auth: TokenAuth::new("t0ken"),
             models: None,
+            pipelines: None,
         }
     }
 
