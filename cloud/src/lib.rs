@@ -3,8 +3,9 @@
 //! Data path: [`ingest`] (gRPC Uplink: auth, session hello, frames) →
 //! [`decode`] (colour and depth payloads back to images) → [`align`] (pair
 //! colour with depth by timestamp) → [`record`] (write a TUM-layout dump).
-//! [`pipeline`] runs one worker thread per robot; [`api`] serves `/healthz`,
-//! `/metrics` and `/sessions` over HTTP on the same port; [`server`] binds it all.
+//! [`pipeline`] runs one worker thread per robot (and with `--map` its live map);
+//! [`api`] serves `/healthz`, `/metrics`, `/sessions`, the runs and the viewer over
+//! HTTP on the same port; [`server`] binds it all, over [`tls`] when configured.
 //! Mapping, beside [`localize`]: [`segment`] (which segmentation model, its training) →
 //! [`fuse`] (labelled scans into the [`map`], the semantic octree).
 
@@ -25,6 +26,7 @@ pub mod record;
 pub mod segment;
 pub mod server;
 pub mod session;
+pub mod tls;
 
 pub use error::{CloudError, CloudResult};
 

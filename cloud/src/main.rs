@@ -60,6 +60,15 @@ enum Command {
         /// `every-frame` makes the stream wait so that every frame is mapped.
         #[arg(long, value_enum, default_value = "newest")]
         map_policy: semlink_cloud::pipeline::live_map::MapPolicy,
+        /// Serve over TLS: the certificate chain (PEM, leaf first); needs --tls-key.
+        #[arg(long, requires = "tls_key")]
+        tls_cert: Option<PathBuf>,
+        /// The certificate's private key (PEM).
+        #[arg(long, requires = "tls_cert")]
+        tls_key: Option<PathBuf>,
+        /// Mutual TLS: accept only clients with a certificate this CA (PEM) signed.
+        #[arg(long, requires = "tls_cert")]
+        client_ca: Option<PathBuf>,
         /// Seconds without a session after which a run is finished: its worker
         /// ends and its final trajectory is written (a later reconnect starts afresh).
         #[arg(long, default_value_t = 60)]
@@ -306,8 +315,19 @@ fn main() -> Result<()> {
             resolution_m,
             max_depth_m,
             map_policy,
+            tls_cert,
+            tls_key,
+            client_ca,
             run_idle_s,
         } => {
+            let tls = match (tls_cert, tls_key) {
+                (Some(cert), Some(key)) => Some(semlink_cloud::tls::TlsFiles {
+                    cert,
+                    key,
+                    client_ca,
+                }),
+                _ => None,
+            };
             if !(0.005..=1.0).contains(&resolution_m) {
                 bail!("--resolution-m must be within 0.005..1");
             }
@@ -370,6 +390,7 @@ fn main() -> Result<()> {
                     models,
                     localize,
                     map,
+                    tls,
                     run_idle: std::time::Duration::from_secs(run_idle_s),
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")

@@ -17,6 +17,7 @@ use crate::models::ModelDir;
 use crate::pipeline::live_map::MapSettings;
 use crate::pipeline::Pipelines;
 use crate::session::SessionRegistry;
+use crate::tls::{self, TlsFiles, TlsListener};
 use crate::{CloudError, CloudResult};
 
 pub struct ServerConfig {
@@ -33,6 +34,8 @@ pub struct ServerConfig {
     pub localize: bool,
     /// Also segment every run and fuse it into a live semantic map (implies `localize`).
     pub map: Option<MapSettings>,
+    /// TLS (and with a client CA, mutual TLS) on the port; plaintext when `None`.
+    pub tls: Option<TlsFiles>,
     /// A run no session has fed for this long is finished (its worker ends).
     pub run_idle: std::time::Duration,
 }
@@ -86,20 +89,39 @@ pub async fn serve(
         pipelines: Some(pipelines),
     })
     .merge(grpc);
+    // Before binding: a bad certificate ends the start with its reason.
+    let tls_config = cfg.tls.as_ref().map(tls::server_config).transpose()?;
     let listener = TcpListener::bind(cfg.listen)
         .await
         .map_err(|e| CloudError::Internal(format!("cannot listen on {}: {e}", cfg.listen)))?;
     let local = listener
         .local_addr()
         .map_err(|e| CloudError::Internal(e.to_string()))?;
-    tracing::info!(%local, out = %cfg.out.display(), "semlink-cloud serving gRPC and HTTP");
-    axum::serve(
-        listener,
-        app.into_make_service_with_connect_info::<SocketAddr>(),
-    )
-    .with_graceful_shutdown(shutdown)
-    .await
-    .map_err(|e| CloudError::Internal(e.to_string()))
+    let served = match tls_config {
+        Some(config) => {
+            let mutual = cfg.tls.as_ref().is_some_and(|t| t.client_ca.is_some());
+            tracing::info!(%local, out = %cfg.out.display(), mutual, "semlink-cloud serving gRPC and HTTP over TLS");
+            let listener = TlsListener::new(listener, config)
+                .map_err(|e| CloudError::Internal(e.to_string()))?;
+            // tap_io: axum's ConnectInfo<SocketAddr> for a listener of its own kind.
+            axum::serve(
+                axum::serve::ListenerExt::tap_io(listener, |_| {}),
+                app.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(shutdown)
+            .await
+        }
+        None => {
+            tracing::info!(%local, out = %cfg.out.display(), "semlink-cloud serving gRPC and HTTP");
+            axum::serve(
+                listener,
+                app.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(shutdown)
+            .await
+        }
+    };
+    served.map_err(|e| CloudError::Internal(e.to_string()))
 }
 
 /// Re-reads the robot-token file on each SIGHUP (`systemctl reload`); a file

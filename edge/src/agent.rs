@@ -15,7 +15,7 @@ use crate::encode::{make_color_codec, ColorSettings, FrameEncoder};
 use crate::model::{self, LocalModel, ModelSpec};
 use crate::pipeline::{self, StreamConfig};
 use crate::summary::StreamSummary;
-use crate::uplink::{UplinkConfig, UplinkStats};
+use crate::uplink::{ClientIdentity, UplinkConfig, UplinkStats};
 use crate::{EdgeError, EdgeResult};
 
 pub struct RunOptions {
@@ -121,7 +121,16 @@ pub fn model_spec(cfg: &EdgeConfig, token: &str) -> Option<ModelSpec> {
         cache_dir: cfg.model.cache_dir.clone(),
         token: token.to_string(),
         ca_file: non_empty(&cfg.cloud.ca_file),
+        client_identity: client_identity(cfg),
         local_manifest: non_empty(&cfg.model.file),
+    })
+}
+
+/// The client certificate and key, when configured (validated as a pair).
+fn client_identity(cfg: &EdgeConfig) -> Option<ClientIdentity> {
+    Some(ClientIdentity {
+        cert: non_empty(&cfg.cloud.client_cert)?,
+        key: non_empty(&cfg.cloud.client_key)?,
     })
 }
 
@@ -221,6 +230,7 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
             backoff_initial: Duration::from_millis(cfg.uplink.backoff_initial_ms),
             backoff_max: Duration::from_millis(cfg.uplink.backoff_max_ms),
             ca_file: non_empty(&cfg.cloud.ca_file),
+            client_identity: client_identity(&cfg),
         },
         queue_capacity: cfg.uplink.queue,
         progress: opts.progress,

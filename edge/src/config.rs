@@ -30,6 +30,8 @@ pub struct CloudConfig {
     pub token_credential: String,
     pub token_file: PathBuf,
     pub ca_file: PathBuf,
+    pub client_cert: PathBuf,
+    pub client_key: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -104,6 +106,8 @@ impl Default for CloudConfig {
             token_credential: "cloud-token".into(),
             token_file: "/etc/semlink/edge.token".into(),
             ca_file: PathBuf::new(),
+            client_cert: PathBuf::new(),
+            client_key: PathBuf::new(),
         }
     }
 }
@@ -177,6 +181,12 @@ impl EdgeConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.robot_id.is_empty() {
             return Err("robot_id must not be empty".into());
+        }
+        let (cert, key) = (&self.cloud.client_cert, &self.cloud.client_key);
+        if cert.as_os_str().is_empty() != key.as_os_str().is_empty() {
+            return Err(
+                "cloud.client_cert and cloud.client_key go together: give both or neither".into(),
+            );
         }
         if !(1..=100).contains(&self.encode.jpeg_quality) {
             return Err(format!(

@@ -123,6 +123,12 @@ struct StreamArgs {
     /// PEM CA bundle for an https:// cloud.
     #[arg(long)]
     ca_file: Option<PathBuf>,
+    /// PEM certificate for a cloud that asks for one (mutual TLS); needs --client-key.
+    #[arg(long, requires = "client_key")]
+    client_cert: Option<PathBuf>,
+    /// PEM private key of --client-cert.
+    #[arg(long, requires = "client_cert")]
+    client_key: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
@@ -137,6 +143,8 @@ impl StreamArgs {
         cfg.cloud.token_credential = String::new();
         cfg.cloud.token_file = self.token_file.clone();
         cfg.cloud.ca_file = self.ca_file.clone().unwrap_or_default();
+        cfg.cloud.client_cert = self.client_cert.clone().unwrap_or_default();
+        cfg.cloud.client_key = self.client_key.clone().unwrap_or_default();
         cfg.source.kind = SourceKind::Dump;
         cfg.source.dump = self.dump.clone();
         cfg.source.pace = self.pace;

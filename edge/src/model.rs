@@ -26,6 +26,8 @@ pub struct ModelSpec {
     pub cache_dir: PathBuf,
     pub token: String,
     pub ca_file: Option<PathBuf>,
+    /// For a cloud that asks for a client certificate (mutual TLS).
+    pub client_identity: Option<crate::uplink::ClientIdentity>,
     /// A local `manifest.json` (beside its encoder file) instead of the cloud.
     pub local_manifest: Option<PathBuf>,
 }
@@ -159,6 +161,21 @@ fn agent(spec: &ModelSpec) -> Result<ureq::Agent, String> {
         }
         tls = tls.root_certs(RootCerts::new_with_certs(&certs));
     }
+    if let Some(id) = &spec.client_identity {
+        let read = |p: &PathBuf| std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()));
+        let chain: Vec<Certificate<'static>> = ureq::tls::parse_pem(&read(&id.cert)?)
+            .filter_map(|item| match item {
+                Ok(ureq::tls::PemItem::Certificate(c)) => Some(c),
+                _ => None,
+            })
+            .collect();
+        if chain.is_empty() {
+            return Err(format!("{}: no PEM certificates", id.cert.display()));
+        }
+        let key = ureq::tls::PrivateKey::from_pem(&read(&id.key)?)
+            .map_err(|e| format!("{}: {e}", id.key.display()))?;
+        tls = tls.client_cert(Some(ureq::tls::ClientCert::new_with_certs(&chain, key)));
+    }
     Ok(ureq::Agent::config_builder()
         .timeout_global(Some(Duration::from_secs(60)))
         .timeout_connect(Some(Duration::from_secs(5)))
@@ -259,6 +276,7 @@ mod tests {
             cache_dir: dir.to_path_buf(),
             token: "t".into(),
             ca_file: None,
+            client_identity: None,
             local_manifest: None,
         }
     }

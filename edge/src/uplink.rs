@@ -11,7 +11,7 @@ use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, upl
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 use tonic::Code;
 
 use crate::queue::SendQueue;
@@ -30,6 +30,15 @@ pub struct UplinkConfig {
     pub backoff_max: Duration,
     /// PEM CA bundle for an https:// cloud (the webpki roots otherwise).
     pub ca_file: Option<std::path::PathBuf>,
+    /// PEM certificate chain and key for a cloud that asks for one (mutual TLS).
+    pub client_identity: Option<ClientIdentity>,
+}
+
+/// The edge's TLS client certificate (`--client-cert`, `--client-key`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClientIdentity {
+    pub cert: std::path::PathBuf,
+    pub key: std::path::PathBuf,
 }
 
 #[derive(Debug, Default)]
@@ -126,7 +135,16 @@ pub async fn run(
 }
 
 fn tls_config(cfg: &UplinkConfig) -> EdgeResult<ClientTlsConfig> {
-    let tls = ClientTlsConfig::new();
+    let read = |path: &std::path::Path, what: &str| {
+        std::fs::read(path)
+            .map_err(|e| EdgeError::Config(format!("reading {what} {}: {e}", path.display())))
+    };
+    let mut tls = ClientTlsConfig::new();
+    if let Some(id) = &cfg.client_identity {
+        let cert = read(&id.cert, "client certificate")?;
+        let key = read(&id.key, "client key")?;
+        tls = tls.identity(Identity::from_pem(cert, key));
+    }
     Ok(match &cfg.ca_file {
         Some(path) => {
             let pem = std::fs::read(path).map_err(|e| {

@@ -75,6 +75,7 @@ pub struct Cloud {
     child: Child,
     pub addr: String,
     pub out: PathBuf,
+    scheme: &'static str,
 }
 
 impl Cloud {
@@ -83,6 +84,22 @@ impl Cloud {
     }
 
     pub fn start_with(work: &Path, extra: &[&str]) -> Self {
+        Self::spawn(work, extra, "http", |c| c.http_get("/healthz").is_some())
+    }
+
+    /// A cloud serving TLS (`extra` names the certificate): up once its port accepts.
+    pub fn start_tls(work: &Path, extra: &[&str]) -> Self {
+        Self::spawn(work, extra, "https", |c| {
+            TcpStream::connect(&c.addr).is_ok()
+        })
+    }
+
+    fn spawn(
+        work: &Path,
+        extra: &[&str],
+        scheme: &'static str,
+        up: impl Fn(&Self) -> bool,
+    ) -> Self {
         let port = TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .expect("free port")
@@ -99,9 +116,14 @@ impl Cloud {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("start semlink-cloud");
-        let cloud = Self { child, addr, out };
+        let cloud = Self {
+            child,
+            addr,
+            out,
+            scheme,
+        };
         let deadline = Instant::now() + Duration::from_secs(20);
-        while cloud.http_get("/healthz").is_none() {
+        while !up(&cloud) {
             assert!(Instant::now() < deadline, "semlink-cloud did not come up");
             std::thread::sleep(Duration::from_millis(50));
         }
@@ -113,7 +135,7 @@ impl Cloud {
     }
 
     pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
+        format!("{}://{}", self.scheme, self.addr)
     }
 
     /// Body of a plain HTTP/1.1 GET, `None` if the server is not answering.
