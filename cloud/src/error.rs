@@ -19,6 +19,9 @@ pub enum CloudError {
     Proto(#[from] semlink_proto::ProtoError),
     #[error(transparent)]
     Nn(#[from] semlink_nn::NnError),
+    /// A configured limit is reached (the message names it).
+    #[error("{0}")]
+    ResourceExhausted(String),
     #[error("{0}")]
     Internal(String),
 }
@@ -48,6 +51,7 @@ impl From<CloudError> for Status {
             }
             CloudError::Unsupported(_) => Status::failed_precondition(msg),
             CloudError::Rgbd(_) => Status::invalid_argument(msg),
+            CloudError::ResourceExhausted(_) => Status::resource_exhausted(msg),
             CloudError::Internal(_) | CloudError::Nn(_) => Status::internal(msg),
         }
     }

@@ -17,6 +17,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::auth::TokenAuth;
 use crate::codec::learned::{hex, CodecCache, LearnedModel};
 use crate::decode::SessionFormat;
+use crate::limits::{max_frame_bytes, Limits};
 use crate::metrics::Metrics;
 use crate::pipeline::{Job, Pipelines, RunHandle};
 use crate::session::{Session, SessionRegistry, SessionStats};
@@ -31,6 +32,7 @@ pub struct UplinkService {
     pub metrics: Arc<Metrics>,
     /// The learned codec's models (`--models DIR`); `None`: this cloud decodes none.
     pub codecs: Option<Arc<CodecCache>>,
+    pub limits: Limits,
 }
 
 type DownlinkStream = Pin<Box<dyn Stream<Item = Result<pb::DownlinkMessage, Status>> + Send>>;
@@ -86,8 +88,18 @@ impl Uplink for UplinkService {
         let run = self
             .pipelines
             .run(&hello.robot_id, hello.run_id)
-            .map_err(Status::from)?;
-        let session = self.open_session(&hello, &peer, &run);
+            .map_err(|e| {
+                tracing::warn!(%peer, robot = %hello.robot_id, error = %e, "refusing session");
+                self.refuse(e)
+            })?;
+        let session = match self.open_session(&hello, &peer, &run) {
+            Ok(s) => s,
+            Err(e) => {
+                self.pipelines.detach(&hello.robot_id, hello.run_id);
+                tracing::warn!(%peer, robot = %hello.robot_id, error = %e, "refusing session");
+                return Err(self.refuse(e));
+            }
+        };
         tracing::info!(session = %session.session_id, robot = %hello.robot_id, run = hello.run_id, %peer, "session accepted");
 
         let (out_tx, out_rx) = mpsc::channel::<Result<pb::DownlinkMessage, Status>>(64);
@@ -132,7 +144,12 @@ impl UplinkService {
             .map_err(|e| CloudError::Internal(format!("loading the model: {e}")))?
     }
 
-    fn open_session(&self, hello: &pb::SessionHello, peer: &str, run: &RunHandle) -> Arc<Session> {
+    fn open_session(
+        &self,
+        hello: &pb::SessionHello,
+        peer: &str,
+        run: &RunHandle,
+    ) -> CloudResult<Arc<Session>> {
         let id = self.sessions.next_id();
         let stats = Arc::new(SessionStats::default());
         stats.active.store(true, Ordering::Relaxed);
@@ -148,9 +165,10 @@ impl UplinkService {
             stats,
             last_error: Mutex::new(None),
         });
-        self.sessions.insert(id, Arc::clone(&session));
+        self.sessions
+            .try_insert(id, Arc::clone(&session), self.limits.max_sessions)?;
         self.metrics.session("accepted");
-        session
+        Ok(session)
     }
 }
 
@@ -201,6 +219,30 @@ async fn relay(
                 break;
             }
         };
+        // Bounded by the session's frame size: a message no codec could produce for
+        // it is refused before it reaches a decoder.
+        let bytes = prost::Message::encoded_len(&frame) as u64;
+        let max = max_frame_bytes(format.width, format.height);
+        if bytes > max {
+            let sequence = frame.header.as_ref().map_or(0, |h| h.sequence);
+            let ack = pb::FrameAck {
+                sequence,
+                status: pb::AckStatus::Rejected as i32,
+                detail: format!(
+                    "frame of {bytes} bytes: a {}x{} session's frames are at most {max}",
+                    format.width, format.height
+                ),
+                decode_us: 0,
+            };
+            session
+                .stats
+                .frames_rejected
+                .fetch_add(1, Ordering::Relaxed);
+            if ack_tx.send(ack).await.is_err() {
+                break;
+            }
+            continue;
+        }
         let job = Job {
             frame,
             format: Arc::clone(&format),

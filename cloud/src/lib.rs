@@ -17,6 +17,7 @@ pub mod decode;
 pub mod error;
 pub mod fuse;
 pub mod ingest;
+pub mod limits;
 pub mod localize;
 pub mod map;
 pub mod metrics;

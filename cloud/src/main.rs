@@ -69,6 +69,15 @@ enum Command {
         /// Mutual TLS: accept only clients with a certificate this CA (PEM) signed.
         #[arg(long, requires = "tls_cert")]
         client_ca: Option<PathBuf>,
+        /// Streams open at once; more are refused (RESOURCE_EXHAUSTED).
+        #[arg(long, default_value_t = semlink_cloud::limits::DEFAULT_MAX_SESSIONS)]
+        max_sessions: usize,
+        /// Runs with a worker at once (each has its own stage threads).
+        #[arg(long, default_value_t = semlink_cloud::limits::DEFAULT_MAX_RUNS)]
+        max_runs: usize,
+        /// Runs of one robot at once.
+        #[arg(long, default_value_t = semlink_cloud::limits::DEFAULT_MAX_RUNS_PER_ROBOT)]
+        max_runs_per_robot: usize,
         /// Seconds without a session after which a run is finished: its worker
         /// ends and its final trajectory is written (a later reconnect starts afresh).
         #[arg(long, default_value_t = 60)]
@@ -318,8 +327,14 @@ fn main() -> Result<()> {
             tls_cert,
             tls_key,
             client_ca,
+            max_sessions,
+            max_runs,
+            max_runs_per_robot,
             run_idle_s,
         } => {
+            if max_sessions == 0 || max_runs == 0 || max_runs_per_robot == 0 {
+                bail!("--max-sessions, --max-runs and --max-runs-per-robot must be at least 1");
+            }
             let tls = match (tls_cert, tls_key) {
                 (Some(cert), Some(key)) => Some(semlink_cloud::tls::TlsFiles {
                     cert,
@@ -391,6 +406,11 @@ fn main() -> Result<()> {
                     localize,
                     map,
                     tls,
+                    limits: semlink_cloud::limits::Limits {
+                        max_sessions,
+                        max_runs,
+                        max_runs_per_robot,
+                    },
                     run_idle: std::time::Duration::from_secs(run_idle_s),
                 };
                 serve(cfg, shutdown).await.context("semlink-cloud serve")

@@ -12,6 +12,7 @@ use crate::api::{self, ApiState};
 use crate::auth::TokenAuth;
 use crate::codec::learned::CodecCache;
 use crate::ingest::UplinkService;
+use crate::limits::Limits;
 use crate::metrics::Metrics;
 use crate::models::ModelDir;
 use crate::pipeline::live_map::MapSettings;
@@ -36,6 +37,8 @@ pub struct ServerConfig {
     pub map: Option<MapSettings>,
     /// TLS (and with a client CA, mutual TLS) on the port; plaintext when `None`.
     pub tls: Option<TlsFiles>,
+    /// Sessions and runs at most (RESOURCE_EXHAUSTED beyond).
+    pub limits: Limits,
     /// A run no session has fed for this long is finished (its worker ends).
     pub run_idle: std::time::Duration,
 }
@@ -58,7 +61,8 @@ pub async fn serve(
             Arc::clone(&metrics),
             cfg.localize,
         )
-        .with_map(cfg.map.clone()),
+        .with_map(cfg.map.clone())
+        .with_limits(cfg.limits),
     );
     {
         let pipelines = Arc::clone(&pipelines);
@@ -76,6 +80,7 @@ pub async fn serve(
         sessions: Arc::clone(&sessions),
         metrics: Arc::clone(&metrics),
         codecs: cfg.models.clone().map(|dir| Arc::new(CodecCache::new(dir))),
+        limits: cfg.limits,
     };
     let grpc =
         tonic::service::Routes::new(UplinkServer::new(uplink).max_decoding_message_size(64 << 20))

@@ -1,10 +1,13 @@
-//! Live and past sessions, as `/sessions` shows them.
+//! Live and recently ended sessions, as `/sessions` shows them.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
+
+use crate::limits::ENDED_SESSIONS_KEPT;
+use crate::{CloudError, CloudResult};
 
 #[derive(Debug, Default)]
 pub struct SessionStats {
@@ -58,8 +61,32 @@ impl SessionRegistry {
         self.next_id.fetch_add(1, Ordering::Relaxed) + 1
     }
 
-    pub fn insert(&self, id: u64, session: Arc<Session>) {
-        self.lock().insert(id, session);
+    /// Registers a session unless `max_active` are streaming already; forgets
+    /// the oldest ended sessions beyond [`ENDED_SESSIONS_KEPT`].
+    pub fn try_insert(&self, id: u64, session: Arc<Session>, max_active: usize) -> CloudResult<()> {
+        let mut sessions = self.lock();
+        let active = sessions
+            .values()
+            .filter(|s| s.stats.active.load(Ordering::Relaxed))
+            .count();
+        if active >= max_active {
+            return Err(CloudError::ResourceExhausted(format!(
+                "{active} sessions are streaming, the limit (--max-sessions) is {max_active}"
+            )));
+        }
+        sessions.insert(id, session);
+        let ended: Vec<u64> = sessions
+            .iter()
+            .filter(|(_, s)| !s.stats.active.load(Ordering::Relaxed))
+            .map(|(id, _)| *id)
+            .collect();
+        for id in ended
+            .iter()
+            .take(ended.len().saturating_sub(ENDED_SESSIONS_KEPT))
+        {
+            sessions.remove(id);
+        }
+        Ok(())
     }
 
     pub fn active(&self) -> usize {

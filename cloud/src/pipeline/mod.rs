@@ -31,6 +31,7 @@ use tokio::sync::mpsc;
 
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
+use crate::limits::Limits;
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
@@ -64,6 +65,7 @@ pub struct Pipelines {
     metrics: Arc<Metrics>,
     localize: bool,
     map: Option<MapSettings>,
+    limits: Limits,
     runs: Mutex<HashMap<(String, u64), RunEntry>>,
     /// Every run's view, live and recently finished, in start order.
     views: Mutex<Vec<Arc<RunView>>>,
@@ -84,6 +86,7 @@ impl Pipelines {
             metrics,
             localize,
             map: None,
+            limits: Limits::default(),
             runs: Mutex::new(HashMap::new()),
             views: Mutex::new(Vec::new()),
         }
@@ -93,6 +96,12 @@ impl Pipelines {
     pub fn with_map(mut self, map: Option<MapSettings>) -> Self {
         self.localize |= map.is_some();
         self.map = map;
+        self
+    }
+
+    /// At most this many runs (in all, per robot) have a worker at once.
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.limits = limits;
         self
     }
 
@@ -142,6 +151,21 @@ impl Pipelines {
                 entry.idle_since = None;
                 return Ok(entry.handle.clone());
             }
+        }
+        runs.retain(|_, e| !e.handle.jobs.is_closed());
+        let of_robot = runs.keys().filter(|(r, _)| r == robot_id).count();
+        if runs.len() >= self.limits.max_runs {
+            return Err(CloudError::ResourceExhausted(format!(
+                "{} runs are open, the limit (--max-runs) is {}",
+                runs.len(),
+                self.limits.max_runs
+            )));
+        }
+        if of_robot >= self.limits.max_runs_per_robot {
+            return Err(CloudError::ResourceExhausted(format!(
+                "robot `{robot_id}` has {of_robot} runs open, the limit (--max-runs-per-robot) is {}",
+                self.limits.max_runs_per_robot
+            )));
         }
         let (tx, rx) = mpsc::channel(16);
         let last_sequence = Arc::new(AtomicU64::new(0));
