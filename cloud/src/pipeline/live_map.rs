@@ -177,7 +177,11 @@ pub fn spawn(
     let internal = |e: std::io::Error| CloudError::Internal(format!("cannot start a thread: {e}"));
     let loc = localize::spawn(TrackerConfig::default(), LOCALIZER_QUEUE).map_err(internal)?;
     let (traj_tx, traj_rx) = mpsc::sync_channel(LOCALIZER_QUEUE);
-    trajectory_writer::spawn(view.dir.clone(), traj_rx).map_err(internal)?;
+    let earlier = earlier_poses(&view.dir);
+    for p in &earlier {
+        view.push_pose(*p);
+    }
+    trajectory_writer::spawn(view.dir.clone(), traj_rx, earlier.clone()).map_err(internal)?;
     let policy = map.as_ref().map_or(MapPolicy::default(), |(m, _)| m.policy);
     let (segmentation, poses) = match (map, &view.map) {
         (Some((settings, segmenter)), Some(live)) => {
@@ -221,7 +225,7 @@ pub fn spawn(
         }
         _ => (None, None),
     };
-    spawn_tee(Arc::clone(&view), loc.events, traj_tx, poses).map_err(internal)?;
+    spawn_tee(Arc::clone(&view), loc.events, traj_tx, poses, earlier).map_err(internal)?;
     Ok(LiveInputs {
         localizer: loc.input,
         segmentation,
@@ -237,6 +241,7 @@ fn spawn_tee(
     events: Receiver<LocalizerEvent>,
     trajectory: SyncSender<LocalizerEvent>,
     mapper: Option<mpsc::Sender<LocalizerEvent>>,
+    earlier: Vec<StampedPose>,
 ) -> std::io::Result<()> {
     std::thread::Builder::new()
         .name("poses".into())
@@ -263,7 +268,8 @@ fn spawn_tee(
                     }
                     LocalizerEvent::KeyframesMoved(_) => {}
                     LocalizerEvent::Finished { trajectory, .. } => {
-                        view.replace_trajectory(trajectory.clone());
+                        let all = earlier.iter().chain(trajectory).copied().collect();
+                        view.replace_trajectory(all);
                     }
                 }
                 if let Some(tx) = &mapper {
@@ -279,6 +285,23 @@ fn spawn_tee(
             }
         })?;
     Ok(())
+}
+
+/// Poses a run resumed from disk had tracked before (its `trajectory.txt`). The
+/// new tracker starts a world frame of its own: the two parts are each consistent,
+/// not with each other (no keyframe map is kept across workers yet).
+fn earlier_poses(dir: &Path) -> Vec<StampedPose> {
+    let path = dir.join("trajectory.txt");
+    if !path.is_file() {
+        return Vec::new();
+    }
+    match crate::localize::trajectory::read_tum(&path) {
+        Ok(poses) => poses,
+        Err(e) => {
+            tracing::warn!(path = %path.display(), error = %e, "earlier trajectory unreadable: starting afresh");
+            Vec::new()
+        }
+    }
 }
 
 /// The mapping thread's view of a live run: counts, lag, the feed, the final files.

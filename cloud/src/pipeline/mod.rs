@@ -168,8 +168,13 @@ impl Pipelines {
             )));
         }
         let (tx, rx) = mpsc::channel(16);
-        let last_sequence = Arc::new(AtomicU64::new(0));
         let recorder = DumpRecorder::new(&self.out, robot_id, run_id);
+        // A run already on disk continues where its last stored frame left off.
+        let held = recorder.held_sequence()?;
+        if held > 0 {
+            tracing::info!(robot = %robot_id, run = run_id, last_sequence = held, "resuming a run from disk");
+        }
+        let last_sequence = Arc::new(AtomicU64::new(held));
         let handle = RunHandle {
             jobs: tx,
             last_sequence: Arc::clone(&last_sequence),
@@ -266,6 +271,7 @@ struct RunWorker {
 
 impl RunWorker {
     fn run(mut self, mut jobs: mpsc::Receiver<Job>) {
+        self.track_stored_frames();
         while let Some(job) = jobs.blocking_recv() {
             let ack = self.process(&job);
             // A closed reply channel means the session ended; its edge will re-send.
@@ -276,6 +282,48 @@ impl RunWorker {
         // Closing the inputs ends localization, then segmentation and mapping.
         drop(self.live.take());
         self.view.finish();
+    }
+
+    /// A run resumed from disk: its stored frames the trajectory does not hold yet
+    /// (acknowledged, then the cloud stopped before tracking them) are tracked
+    /// first, in order, before any new frame.
+    fn track_stored_frames(&mut self) {
+        let Some(live) = &self.live else { return };
+        let dir = self.recorder.dir();
+        if !dir.join("rgb.txt").is_file() {
+            return;
+        }
+        let dump = match semlink_rgbd::tum::TumDump::open(dir) {
+            Ok(d) => d,
+            Err(e) => {
+                tracing::warn!(dir = %dir.display(), error = %e, "stored frames unreadable: not tracked again");
+                return;
+            }
+        };
+        let Some(intrinsics) = dump.intrinsics().cloned() else {
+            return;
+        };
+        let (_, tracked) = self.view.poses_since(0);
+        let tracked: std::collections::HashSet<u64> = tracked.iter().map(|p| p.stamp_ns).collect();
+        let mut n = 0;
+        for (i, (rgb, _)) in dump.associated_stamps().into_iter().enumerate() {
+            if tracked.contains(&rgb) {
+                continue;
+            }
+            let Ok(frame) = dump.load(i) else { continue };
+            let input = localize::LocalizerInput {
+                frame,
+                intrinsics: intrinsics.clone(),
+            };
+            if live.localizer.send(input).is_err() {
+                return;
+            }
+            self.view.counts.received.fetch_add(1, Ordering::Relaxed);
+            n += 1;
+        }
+        if n > 0 {
+            tracing::info!(dir = %dir.display(), frames = n, "stored frames not yet tracked: tracking them first");
+        }
     }
 
     fn process(&mut self, job: &Job) -> pb::FrameAck {
@@ -371,6 +419,7 @@ impl RunWorker {
             }
         };
         let decoded = decoder.process(&job.frame)?;
+        let sequence = job.frame.header.as_ref().map_or(0, |h| h.sequence);
         self.metrics
             .decode_seconds
             .observe(f64::from(decoded.decode_us) * 1e-6);
@@ -428,6 +477,8 @@ impl RunWorker {
         self.metrics
             .unpaired
             .inc_by(self.aligner.unpaired() - unpaired_before);
+        // Last: only a sequence whose frames are on disk is marked held.
+        self.recorder.commit(sequence)?;
         Ok(decoded.decode_us)
     }
 }

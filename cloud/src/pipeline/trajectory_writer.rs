@@ -1,6 +1,7 @@
 //! Where a live run's poses go: `trajectory.txt` beside the run's dump,
 //! appended as each frame is tracked (so a crash keeps what was tracked), and
-//! rewritten with the optimized poses when the run's localizer finishes.
+//! rewritten with the optimized poses when the run's localizer finishes. A run
+//! resumed from disk keeps the poses written before (`earlier`) and appends.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -12,6 +13,7 @@ use crate::localize::trajectory::{format_line, write_tum, StampedPose};
 pub fn spawn(
     dir: PathBuf,
     events: Receiver<LocalizerEvent>,
+    earlier: Vec<StampedPose>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new()
         .name("trajectory".into())
@@ -27,6 +29,9 @@ pub fn spawn(
                         };
                         if file.is_none() {
                             let opened = std::fs::create_dir_all(&dir).and_then(|()| {
+                                if path.is_file() {
+                                    return std::fs::OpenOptions::new().append(true).open(&path);
+                                }
                                 let mut f = std::fs::File::create(&path)?;
                                 f.write_all(b"# semlink-cloud live trajectory (camera to world)\n# timestamp tx ty tz qx qy qz qw\n")?;
                                 Ok(f)
@@ -57,7 +62,8 @@ pub fn spawn(
                     } => {
                         drop(file.take());
                         let tmp = dir.join(".trajectory.txt.partial");
-                        let done = write_tum(&tmp, &trajectory, "semlink-cloud trajectory after loop closure")
+                        let all: Vec<StampedPose> = earlier.iter().chain(&trajectory).copied().collect();
+                        let done = write_tum(&tmp, &all, "semlink-cloud trajectory after loop closure")
                             .map_err(|e| e.to_string())
                             .and_then(|()| std::fs::rename(&tmp, &path).map_err(|e| e.to_string()));
                         match done {

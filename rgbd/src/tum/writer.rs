@@ -1,5 +1,7 @@
 //! Writing a TUM-layout dump: lossless PNGs and the list files, flushed per frame
-//! so that a dump cut short by a crash still reads back up to its last frame.
+//! so that a dump cut short by a crash still reads back up to its last frame. A
+//! durable writer also fsyncs each frame's files (and their directories) before
+//! `write` returns, so that a frame written is a frame kept through a power cut.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -21,6 +23,7 @@ pub struct TumDumpWriter {
     depth_list: BufWriter<File>,
     groundtruth: Option<BufWriter<File>>,
     frames: usize,
+    durable: bool,
 }
 
 impl TumDumpWriter {
@@ -54,7 +57,44 @@ impl TumDumpWriter {
             depth_list,
             groundtruth: None,
             frames: 0,
+            durable: false,
         })
+    }
+
+    /// Appends to the dump at `dir` (its rgb.txt and depth.txt must exist): a run
+    /// continued after a restart keeps what was written before.
+    pub fn append(dir: impl AsRef<Path>) -> RgbdResult<Self> {
+        let dir = dir.as_ref().to_path_buf();
+        let open = |name: &str| {
+            let p = dir.join(name);
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(&p)
+                .map(BufWriter::new)
+                .map_err(|e| RgbdError::io(&p, e))
+        };
+        let (rgb_list, depth_list) = (open("rgb.txt")?, open("depth.txt")?);
+        let p = dir.join("rgb.txt");
+        let listed = std::fs::read_to_string(&p).map_err(|e| RgbdError::io(&p, e))?;
+        let frames = listed
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+            .count();
+        Ok(Self {
+            dir,
+            rgb_list,
+            depth_list,
+            groundtruth: None,
+            frames,
+            durable: false,
+        })
+    }
+
+    /// fsync every frame's files before `write` returns (the cloud acknowledges a
+    /// frame only once it is on disk).
+    pub fn durable(mut self, on: bool) -> Self {
+        self.durable = on;
+        self
     }
 
     pub fn dir(&self) -> &Path {
@@ -68,14 +108,38 @@ impl TumDumpWriter {
     pub fn write(&mut self, frame: &RgbdFrame) -> RgbdResult<()> {
         self.write_rgb(frame.rgb_stamp_ns, &frame.rgb)?;
         self.write_depth(frame.depth_stamp_ns, &frame.depth)?;
+        if self.durable {
+            self.sync()?;
+        }
         self.frames += 1;
+        Ok(())
+    }
+
+    /// The list files and the image directories to disk.
+    pub fn sync(&mut self) -> RgbdResult<()> {
+        for (list, name) in [(&self.rgb_list, "rgb.txt"), (&self.depth_list, "depth.txt")] {
+            let p = self.dir.join(name);
+            list.get_ref()
+                .sync_data()
+                .map_err(|e| RgbdError::io(&p, e))?;
+        }
+        for sub in ["rgb", "depth"] {
+            let p = self.dir.join(sub);
+            File::open(&p)
+                .and_then(|d| d.sync_all())
+                .map_err(|e| RgbdError::io(&p, e))?;
+        }
         Ok(())
     }
 
     pub fn write_rgb(&mut self, stamp_ns: u64, rgb: &RgbImage) -> RgbdResult<()> {
         let stamp = format_seconds(stamp_ns);
         let rel = format!("rgb/{stamp}.png");
-        write_png(&self.dir.join(&rel), DynamicImage::ImageRgb8(rgb.clone()))?;
+        write_png(
+            &self.dir.join(&rel),
+            DynamicImage::ImageRgb8(rgb.clone()),
+            self.durable,
+        )?;
         append_line(
             &mut self.rgb_list,
             &self.dir.join("rgb.txt"),
@@ -89,6 +153,7 @@ impl TumDumpWriter {
         write_png(
             &self.dir.join(&rel),
             DynamicImage::ImageLuma16(depth.clone()),
+            self.durable,
         )?;
         append_line(
             &mut self.depth_list,
@@ -131,16 +196,20 @@ fn append_line(w: &mut BufWriter<File>, path: &Path, line: &str) -> RgbdResult<(
         .map_err(|e| RgbdError::io(path, e))
 }
 
-fn write_png(path: &Path, img: DynamicImage) -> RgbdResult<()> {
+fn write_png(path: &Path, img: DynamicImage, sync: bool) -> RgbdResult<()> {
     let file = File::create(path).map_err(|e| RgbdError::io(path, e))?;
-    let encoder = PngEncoder::new_with_quality(
-        BufWriter::new(file),
-        CompressionType::Fast,
-        FilterType::Adaptive,
-    );
+    let mut w = BufWriter::new(file);
+    let encoder = PngEncoder::new_with_quality(&mut w, CompressionType::Fast, FilterType::Adaptive);
     img.write_with_encoder(encoder)
         .map_err(|e| RgbdError::Image {
             path: path.to_path_buf(),
             why: e.to_string(),
-        })
+        })?;
+    let file = w
+        .into_inner()
+        .map_err(|e| RgbdError::io(path, e.into_error()))?;
+    if sync {
+        file.sync_data().map_err(|e| RgbdError::io(path, e))?;
+    }
+    Ok(())
 }

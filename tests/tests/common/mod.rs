@@ -162,6 +162,12 @@ impl Cloud {
             .then(|| bytes[split + 4..].to_vec())
     }
 
+    /// SIGKILL, as a crash: nothing is flushed or shut down.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
     pub fn assert_alive(&mut self) {
         assert!(
             self.child.try_wait().expect("try_wait").is_none(),
