@@ -1,6 +1,8 @@
 //! Shared helpers: find the built binaries and data, run a cloud process.
 #![allow(dead_code)]
 
+pub mod grpc;
+
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
