@@ -1,5 +1,6 @@
 //! Speaking gRPC to the cloud by hand: well-formed or malformed messages, for the
 //! tests of hostile input.
+#![allow(clippy::unwrap_used)]
 
 use bytes::{Buf, BufMut};
 use prost::Message;
