@@ -233,6 +233,13 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
             client_identity: client_identity(&cfg),
         },
         queue_capacity: cfg.uplink.queue,
+        spool: non_empty(&cfg.uplink.spool_dir).map(|dir| {
+            (
+                dir,
+                cfg.uplink.spool_max_mb.saturating_mul(1 << 20),
+                Duration::from_secs(cfg.uplink.spool_max_age_s),
+            )
+        }),
         progress: opts.progress,
         stats: opts.stats,
         stop: opts.stop,

@@ -74,6 +74,10 @@ pub struct UplinkSettings {
     pub max_retries: u32,
     pub backoff_initial_ms: u64,
     pub backoff_max_ms: u64,
+    /// On-disk spool for what a live source's full queue would drop ("" = none).
+    pub spool_dir: PathBuf,
+    pub spool_max_mb: u64,
+    pub spool_max_age_s: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -148,6 +152,9 @@ impl Default for UplinkSettings {
             max_retries: 10,
             backoff_initial_ms: 100,
             backoff_max_ms: 5000,
+            spool_dir: PathBuf::new(),
+            spool_max_mb: crate::spool::DEFAULT_SPOOL_MAX_MB,
+            spool_max_age_s: crate::spool::DEFAULT_SPOOL_MAX_AGE_S,
         }
     }
 }
@@ -200,6 +207,9 @@ impl EdgeConfig {
             .map_err(|e| format!("encode.depth_codec: {e}"))?;
         if !(0.0..=1000.0).contains(&self.source.max_diff_ms) {
             return Err("source.max_diff_ms must be within 0..1000".into());
+        }
+        if self.uplink.spool_max_mb == 0 || self.uplink.spool_max_age_s == 0 {
+            return Err("uplink.spool_max_mb and uplink.spool_max_age_s must be at least 1".into());
         }
         if self.uplink.queue == 0 || self.uplink.window == 0 {
             return Err("uplink.queue and uplink.window must be at least 1".into());

@@ -125,6 +125,7 @@ impl FrameEncoder {
             height: frame.height(),
             edge_dropped_total: 0,
             encode_us: ((t2 - t0).as_micros()).min(u128::from(u32::MAX)) as u32,
+            late: false,
         };
         Ok((
             pb::Frame {

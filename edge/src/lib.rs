@@ -2,8 +2,8 @@
 //!
 //! Data path: [`capture`] (RGB-D sources, recording) → [`encode`] (colour and
 //! depth codecs into wire frames; [`quantize`]: the learned colour codec, VQ
-//! codeword indices from the encoder model) → [`queue`] (bounded send queue)
-//! → [`uplink`] (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
+//! codeword indices from the encoder model) → [`queue`] (bounded send queue,
+//! overflowing into the on-disk [`spool`]) → [`uplink`] (gRPC stream with acks and reconnect). [`pipeline`] owns the threads that
 //! join them; [`agent`] builds all of it from a [`config`], with the encoder
 //! [`model`] fetched and verified first; [`service`] talks to systemd;
 //! [`bench`] measures the codecs.
@@ -19,6 +19,7 @@ pub mod pipeline;
 pub mod quantize;
 pub mod queue;
 pub mod service;
+pub mod spool;
 pub mod summary;
 pub mod uplink;
 

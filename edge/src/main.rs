@@ -35,7 +35,7 @@ enum Command {
         json: bool,
     },
     /// Stream a TUM-layout dump to the cloud (options as flags, no config file).
-    Stream(StreamArgs),
+    Stream(Box<StreamArgs>),
     /// List the cameras this build can open, and their modes.
     Probe {
         #[arg(long)]
@@ -107,6 +107,14 @@ struct StreamArgs {
     max_diff_ms: f64,
     #[arg(long, default_value_t = 32)]
     queue: usize,
+    /// Store-and-forward: with `--pace recorded`, what the full queue would drop goes
+    /// to this directory and is sent after reconnecting, oldest first.
+    #[arg(long)]
+    spool_dir: Option<PathBuf>,
+    #[arg(long, default_value_t = semlink_edge::spool::DEFAULT_SPOOL_MAX_MB)]
+    spool_max_mb: u64,
+    #[arg(long, default_value_t = semlink_edge::spool::DEFAULT_SPOOL_MAX_AGE_S)]
+    spool_max_age_s: u64,
     #[arg(long, default_value_t = 8)]
     window: usize,
     #[arg(long, default_value_t = 10)]
@@ -154,6 +162,9 @@ impl StreamArgs {
         cfg.encode.depth_codec = self.depth_codec.name();
         cfg.encode.snr_db = self.snr_db;
         cfg.uplink.queue = self.queue;
+        cfg.uplink.spool_dir = self.spool_dir.clone().unwrap_or_default();
+        cfg.uplink.spool_max_mb = self.spool_max_mb;
+        cfg.uplink.spool_max_age_s = self.spool_max_age_s;
         cfg.uplink.window = self.window;
         cfg.uplink.max_retries = self.max_retries;
         cfg.model.id = self.model.clone().unwrap_or_default();

@@ -12,6 +12,7 @@ use semlink_proto::pb;
 use crate::capture::RgbdSource;
 use crate::encode::FrameEncoder;
 use crate::queue::{OverflowPolicy, SendQueue};
+use crate::spool::Spool;
 use crate::summary::StreamSummary;
 use crate::uplink::{self, UplinkConfig, UplinkStats};
 use crate::EdgeResult;
@@ -19,6 +20,8 @@ use crate::EdgeResult;
 pub struct StreamConfig {
     pub uplink: UplinkConfig,
     pub queue_capacity: usize,
+    /// On-disk spool for a live source's overflow: directory, max bytes, max age.
+    pub spool: Option<(std::path::PathBuf, u64, std::time::Duration)>,
     pub progress: bool,
     /// Shared with whoever watches the stream (the systemd watchdog).
     pub stats: Arc<UplinkStats>,
@@ -53,7 +56,14 @@ pub async fn stream(
     } else {
         OverflowPolicy::Block
     };
-    let queue = Arc::new(SendQueue::<pb::Frame>::new(cfg.queue_capacity, policy));
+    let mut queue = SendQueue::<pb::Frame>::new(cfg.queue_capacity, policy);
+    if let Some((dir, max_bytes, max_age)) = &cfg.spool {
+        let spool = Spool::new(dir, *max_bytes, *max_age)?;
+        queue = queue.with_overflow(Box::new(spool), |f| {
+            f.header.as_ref().map_or(0, |h| h.sequence)
+        });
+    }
+    let queue = Arc::new(queue);
     let total = source.remaining();
     let stats = cfg.stats;
     let producer = {
@@ -95,6 +105,7 @@ pub async fn stream(
         frames_rejected: stats.rejected.load(Ordering::Relaxed),
         frames_retry_requested: stats.retried.load(Ordering::Relaxed),
         frames_dropped: queue.dropped(),
+        frames_spooled: queue.overflowed(),
         frames_dropped_at_source: totals.source_dropped,
         reconnects: stats.reconnects.load(Ordering::Relaxed),
         color_bytes_per_frame: totals.color_bytes as f64 / n,

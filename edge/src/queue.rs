@@ -1,8 +1,10 @@
 //! The bounded send queue between the encoder thread and the uplink task.
 //!
 //! A live camera cannot wait for a slow link, so its oldest frames are dropped
-//! (and counted); a recorded source is simply held back. Frames that were sent
-//! but not acknowledged when the link broke go back to the front.
+//! (and counted), or with an [`Overflow`] store (the on-disk spool) moved there;
+//! a recorded source is simply held back. Frames that were sent but not
+//! acknowledged when the link broke go back to the front. With an overflow store,
+//! `pop` hands out whichever front is older, so the order of sequences holds.
 
 use std::collections::VecDeque;
 use std::sync::{Condvar, Mutex, MutexGuard};
@@ -15,18 +17,38 @@ pub enum OverflowPolicy {
     Block,
 }
 
+/// Where a full queue's oldest items go instead of being dropped.
+pub trait Overflow<T>: Send {
+    /// Keeps `item`; `false` when it cannot (the item is then dropped).
+    fn put(&mut self, item: T) -> bool;
+    /// The key (sequence) of the oldest item held.
+    fn front_key(&mut self) -> Option<u64>;
+    fn take(&mut self) -> Option<T>;
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Items it had to drop itself (over its limits).
+    fn dropped(&self) -> u64;
+    /// Items it took in so far.
+    fn stored(&self) -> u64;
+}
+
 pub struct SendQueue<T> {
     inner: Mutex<Inner<T>>,
     not_full: Condvar,
     not_empty: Notify,
     capacity: usize,
     policy: OverflowPolicy,
+    /// Orders the queue's items against the overflow store's.
+    key: fn(&T) -> u64,
 }
 
 struct Inner<T> {
     items: VecDeque<T>,
     dropped: u64,
     closed: bool,
+    overflow: Option<Box<dyn Overflow<T>>>,
 }
 
 impl<T> SendQueue<T> {
@@ -36,12 +58,20 @@ impl<T> SendQueue<T> {
                 items: VecDeque::with_capacity(capacity),
                 dropped: 0,
                 closed: false,
+                overflow: None,
             }),
             not_full: Condvar::new(),
             not_empty: Notify::new(),
             capacity: capacity.max(1),
             policy,
+            key: |_| 0,
         }
+    }
+
+    /// Items a full queue would drop go to `overflow`; `key` orders them.
+    pub fn with_overflow(self, overflow: Box<dyn Overflow<T>>, key: fn(&T) -> u64) -> Self {
+        self.lock().overflow = Some(overflow);
+        Self { key, ..self }
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner<T>> {
@@ -55,8 +85,14 @@ impl<T> SendQueue<T> {
         while g.items.len() >= self.capacity && !g.closed {
             match self.policy {
                 OverflowPolicy::DropOldest => {
-                    g.items.pop_front();
-                    g.dropped += 1;
+                    let oldest = g.items.pop_front();
+                    let kept = match (g.overflow.as_mut(), oldest) {
+                        (Some(store), Some(item)) => store.put(item),
+                        _ => false,
+                    };
+                    if !kept {
+                        g.dropped += 1;
+                    }
                 }
                 OverflowPolicy::Block => {
                     g = self.not_full.wait(g).unwrap_or_else(|e| e.into_inner());
@@ -92,6 +128,17 @@ impl<T> SendQueue<T> {
             let notified = self.not_empty.notified();
             {
                 let mut g = self.lock();
+                let front = g.items.front().map(self.key);
+                if let Some(store) = g.overflow.as_mut() {
+                    let older = store
+                        .front_key()
+                        .is_some_and(|k| front.is_none_or(|f| k < f));
+                    if older {
+                        if let Some(item) = store.take() {
+                            return Some(item);
+                        }
+                    }
+                }
                 if let Some(item) = g.items.pop_front() {
                     drop(g);
                     self.not_full.notify_one();
@@ -110,11 +157,18 @@ impl<T> SendQueue<T> {
     }
 
     pub fn dropped(&self) -> u64 {
-        self.lock().dropped
+        let g = self.lock();
+        g.dropped + g.overflow.as_ref().map_or(0, |o| o.dropped())
+    }
+
+    /// Items that went to the overflow store.
+    pub fn overflowed(&self) -> u64 {
+        self.lock().overflow.as_ref().map_or(0, |o| o.stored())
     }
 
     pub fn len(&self) -> usize {
-        self.lock().items.len()
+        let g = self.lock();
+        g.items.len() + g.overflow.as_ref().map_or(0, |o| o.len())
     }
 
     pub fn is_empty(&self) -> bool {
@@ -161,6 +215,52 @@ mod tests {
         producer.join().unwrap();
         assert_eq!(got, (0..100).collect::<Vec<_>>());
         assert_eq!(q.dropped(), 0);
+    }
+
+    /// An in-memory overflow store for the test.
+    struct Side(VecDeque<u64>, usize);
+    impl Overflow<u64> for Side {
+        fn put(&mut self, item: u64) -> bool {
+            let room = self.0.len() < self.1;
+            if room {
+                self.0.push_back(item);
+            }
+            room
+        }
+        fn front_key(&mut self) -> Option<u64> {
+            self.0.front().copied()
+        }
+        fn take(&mut self) -> Option<u64> {
+            self.0.pop_front()
+        }
+        fn len(&self) -> usize {
+            self.0.len()
+        }
+        fn dropped(&self) -> u64 {
+            0
+        }
+        fn stored(&self) -> u64 {
+            0
+        }
+    }
+
+    #[tokio::test]
+    async fn overflow_keeps_what_drop_oldest_would_drop_and_order_holds() {
+        let q = SendQueue::new(3, OverflowPolicy::DropOldest)
+            .with_overflow(Box::new(Side(VecDeque::new(), 4)), |i| *i);
+        for i in 1..=10 {
+            q.push(i);
+        }
+        // 3 in memory (8..10), 4 overflowed (1..4), 5..7 dropped: the store was full.
+        assert_eq!(q.dropped(), 3);
+        assert_eq!(q.len(), 7);
+        q.requeue_front(vec![0].into_iter());
+        q.close();
+        let mut got = Vec::new();
+        while let Some(i) = q.pop().await {
+            got.push(i);
+        }
+        assert_eq!(got, vec![0, 1, 2, 3, 4, 8, 9, 10]);
     }
 
     #[tokio::test]

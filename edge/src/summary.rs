@@ -14,6 +14,8 @@ pub struct StreamSummary {
     /// Times the cloud could not store a frame and asked for it again (RETRY).
     pub frames_retry_requested: u64,
     pub frames_dropped: u64,
+    /// Kept in the on-disk spool while the link could not take them, sent late.
+    pub frames_spooled: u64,
     /// Dropped before the queue: device buffer full, colour with no depth.
     pub frames_dropped_at_source: u64,
     pub reconnects: u32,
@@ -45,6 +47,7 @@ impl StreamSummary {
                 "frames dropped (queue full)",
                 self.frames_dropped.to_string(),
             ),
+            ("frames spooled to disk", self.frames_spooled.to_string()),
             (
                 "frames dropped at the source",
                 self.frames_dropped_at_source.to_string(),

@@ -369,6 +369,9 @@ impl RunWorker {
             Ok(decode_us) => {
                 ack.decode_us = decode_us;
                 self.view.counts.received.fetch_add(1, Ordering::Relaxed);
+                if job.frame.header.as_ref().is_some_and(|h| h.late) {
+                    self.view.counts.late.fetch_add(1, Ordering::Relaxed);
+                }
                 self.retry_from = None;
                 self.last_sequence.store(sequence, Ordering::Relaxed);
                 job.stats.frames_ok.fetch_add(1, Ordering::Relaxed);

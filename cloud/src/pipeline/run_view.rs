@@ -58,6 +58,8 @@ pub struct StageCounts {
     pub segmented: AtomicU64,
     /// Frames whose points are in the map.
     pub fused: AtomicU64,
+    /// Stored frames the edge sent late, from its spool.
+    pub late: AtomicU64,
     /// Left out of segmentation: a newer frame replaced it while segmentation was busy.
     pub skipped_segmentation: AtomicU64,
     /// Segmented but not fused: the tracker had no pose for it.
@@ -128,6 +130,7 @@ pub struct RunStatus {
     pub frames_lost: u64,
     pub frames_segmented: u64,
     pub frames_fused: u64,
+    pub frames_late: u64,
     pub skipped: SkippedCounts,
     pub queue_depths: QueueDepths,
     pub mapping_lag_ms_p50: Option<f64>,
@@ -274,6 +277,7 @@ impl RunView {
             frames_lost: get(&c.lost),
             frames_segmented: get(&c.segmented),
             frames_fused: get(&c.fused),
+            frames_late: get(&c.late),
             skipped: SkippedCounts {
                 // The tracker sees every stored frame: the worker waits for it.
                 tracking: 0,

@@ -73,6 +73,14 @@ pub fn token_file(dir: &Path) -> PathBuf {
     p
 }
 
+/// A loopback port nothing listens on now.
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port()
+}
+
 pub struct Cloud {
     child: Child,
     pub addr: String,
@@ -86,12 +94,19 @@ impl Cloud {
     }
 
     pub fn start_with(work: &Path, extra: &[&str]) -> Self {
-        Self::spawn(work, extra, "http", |c| c.http_get("/healthz").is_some())
+        Self::start_on(work, free_port(), extra)
+    }
+
+    /// [`Self::start_with`] on a given port (an edge may be waiting for it already).
+    pub fn start_on(work: &Path, port: u16, extra: &[&str]) -> Self {
+        Self::spawn(work, extra, ("http", port), |c| {
+            c.http_get("/healthz").is_some()
+        })
     }
 
     /// A cloud serving TLS (`extra` names the certificate): up once its port accepts.
     pub fn start_tls(work: &Path, extra: &[&str]) -> Self {
-        Self::spawn(work, extra, "https", |c| {
+        Self::spawn(work, extra, ("https", free_port()), |c| {
             TcpStream::connect(&c.addr).is_ok()
         })
     }
@@ -99,13 +114,9 @@ impl Cloud {
     fn spawn(
         work: &Path,
         extra: &[&str],
-        scheme: &'static str,
+        (scheme, port): (&'static str, u16),
         up: impl Fn(&Self) -> bool,
     ) -> Self {
-        let port = TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .expect("free port")
-            .port();
         let addr = format!("127.0.0.1:{port}");
         let out = work.join("cloud-out");
         let child = Command::new(bin("semlink-cloud"))
