@@ -233,9 +233,13 @@ pub fn spawn(
     })
 }
 
+/// A keyframe index and `keyframe_from_camera`: where a pose hangs from.
+type Anchor = (usize, nalgebra::Isometry3<f64>);
+
 /// The localizer's events to the trajectory file, the run's view and the mapper. The
 /// mapper's channel is unbounded (poses are small) so that a slow map never holds up
-/// the tracker.
+/// the tracker. After a loop closure the view's trajectory follows the moved
+/// keyframes (each pose hangs from its keyframe), as the map does.
 fn spawn_tee(
     view: Arc<RunView>,
     events: Receiver<LocalizerEvent>,
@@ -248,6 +252,8 @@ fn spawn_tee(
         .spawn(move || {
             let mut trajectory = Some(trajectory);
             let mut mapper = mapper;
+            // This worker's poses with the keyframe each hangs from.
+            let mut anchored: Vec<(StampedPose, Option<Anchor>)> = Vec::new();
             for event in events {
                 match &event {
                     LocalizerEvent::Pose(p) => {
@@ -256,17 +262,35 @@ fn spawn_tee(
                         match p.world_from_camera {
                             Some(w) => {
                                 view.counts.tracked.fetch_add(1, Ordering::Relaxed);
-                                view.push_pose(StampedPose {
+                                let pose = StampedPose {
                                     stamp_ns: p.stamp_ns,
                                     world_from_camera: w,
-                                });
+                                };
+                                view.push_pose(pose);
+                                anchored.push((pose, p.anchor));
                             }
                             None => {
                                 view.counts.lost.fetch_add(1, Ordering::Relaxed);
                             }
                         }
                     }
-                    LocalizerEvent::KeyframesMoved(_) => {}
+                    LocalizerEvent::KeyframesMoved(keyframes) => {
+                        for (pose, anchor) in &mut anchored {
+                            let moved = anchor.and_then(|(k, keyframe_from_camera)| {
+                                keyframes
+                                    .get(k)
+                                    .map(|kf| kf.world_from_camera * keyframe_from_camera)
+                            });
+                            if let Some(w) = moved {
+                                pose.world_from_camera = w;
+                            }
+                        }
+                        let all = earlier
+                            .iter()
+                            .copied()
+                            .chain(anchored.iter().map(|(p, _)| *p));
+                        view.replace_trajectory(all.collect());
+                    }
                     LocalizerEvent::Finished { trajectory, .. } => {
                         let all = earlier.iter().chain(trajectory).copied().collect();
                         view.replace_trajectory(all);
