@@ -17,7 +17,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::auth::TokenAuth;
 use crate::codec::learned::{hex, CodecCache, LearnedModel};
 use crate::decode::SessionFormat;
-use crate::limits::{max_frame_bytes, Limits};
+use crate::limits::Limits;
 use crate::metrics::Metrics;
 use crate::pipeline::{Job, Pipelines, RunHandle};
 use crate::session::{Session, SessionRegistry, SessionStats};
@@ -219,30 +219,6 @@ async fn relay(
                 break;
             }
         };
-        // Bounded by the session's frame size: a message no codec could produce for
-        // it is refused before it reaches a decoder.
-        let bytes = prost::Message::encoded_len(&frame) as u64;
-        let max = max_frame_bytes(format.width, format.height);
-        if bytes > max {
-            let sequence = frame.header.as_ref().map_or(0, |h| h.sequence);
-            let ack = pb::FrameAck {
-                sequence,
-                status: pb::AckStatus::Rejected as i32,
-                detail: format!(
-                    "frame of {bytes} bytes: a {}x{} session's frames are at most {max}",
-                    format.width, format.height
-                ),
-                decode_us: 0,
-            };
-            session
-                .stats
-                .frames_rejected
-                .fetch_add(1, Ordering::Relaxed);
-            if ack_tx.send(ack).await.is_err() {
-                break;
-            }
-            continue;
-        }
         let job = Job {
             frame,
             format: Arc::clone(&format),

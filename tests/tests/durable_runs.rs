@@ -11,7 +11,7 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{fixture, stream, token_file, Cloud, TOKEN};
+use common::{acked, fixture, stream, token_file, Cloud, TOKEN};
 use semlink_rgbd::tum::TumDump;
 
 /// The fixture's first `n` frames, as a dump of its own.
@@ -43,16 +43,6 @@ fn first_frames(dir: &Path, n: usize) -> std::path::PathBuf {
         }
     }
     out
-}
-
-fn acked(out: &std::process::Output) -> u64 {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    summary["frames_acked"].as_u64().unwrap()
 }
 
 fn poses(run_dir: &Path) -> usize {

@@ -9,7 +9,7 @@ mod common;
 use std::process::Output;
 use std::time::{Duration, Instant};
 
-use common::{fixture, stream_with, token_file, Cloud, TOKEN};
+use common::{acked, fixture, stream_with, token_file, Cloud, TOKEN};
 use semlink_proto::pb::{self, uplink_client::UplinkClient, uplink_message};
 use tokio_stream::StreamExt;
 
@@ -20,14 +20,27 @@ fn stream_as(cloud: &Cloud, robot: &str, run: u64) -> Output {
     stream_with(cloud, &fixture(), &token, run, &extra)
 }
 
-fn acked(out: &Output) -> u64 {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    summary["frames_acked"].as_u64().unwrap()
+/// The fixture streamed by an edge process, waited for off the async threads.
+async fn stream_off_thread(cloud: &Cloud) -> Output {
+    let (url, work) = (cloud.url(), cloud.out.parent().unwrap().to_path_buf());
+    tokio::task::spawn_blocking(move || {
+        let (token, dump) = (token_file(&work), fixture());
+        let args = [
+            "stream",
+            "--dump",
+            dump.to_str().unwrap(),
+            "--cloud",
+            &url,
+            "--token-file",
+            token.to_str().unwrap(),
+            "--max-retries",
+            "0",
+            "--json",
+        ];
+        common::edge(&args)
+    })
+    .await
+    .unwrap()
 }
 
 fn refused_by(out: &Output, flag: &str) {
@@ -101,26 +114,7 @@ async fn sessions_beyond_the_limit_are_refused_and_oversized_frames_rejected() {
         Some(pb::downlink_message::Msg::Accepted(_))
     ));
 
-    let edge = tokio::task::spawn_blocking({
-        let cloud_url = cloud.url();
-        let token = token_file(work.path());
-        move || {
-            common::edge(&[
-                "stream",
-                "--dump",
-                fixture().to_str().unwrap(),
-                "--cloud",
-                &cloud_url,
-                "--token-file",
-                token.to_str().unwrap(),
-                "--max-retries",
-                "0",
-                "--json",
-            ])
-        }
-    })
-    .await
-    .unwrap();
+    let edge = stream_off_thread(&cloud).await;
     refused_by(&edge, "--max-sessions");
 
     // A frame far bigger than a 4x4 session's raw size is rejected, not decoded.
@@ -152,26 +146,7 @@ async fn sessions_beyond_the_limit_are_refused_and_oversized_frames_rejected() {
     while downlink.next().await.is_some() {}
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let out = tokio::task::spawn_blocking({
-            let url = cloud.url();
-            let token = token_file(work.path());
-            move || {
-                common::edge(&[
-                    "stream",
-                    "--dump",
-                    fixture().to_str().unwrap(),
-                    "--cloud",
-                    &url,
-                    "--token-file",
-                    token.to_str().unwrap(),
-                    "--max-retries",
-                    "0",
-                    "--json",
-                ])
-            }
-        })
-        .await
-        .unwrap();
+        let out = stream_off_thread(&cloud).await;
         if out.status.success() {
             assert_eq!(acked(&out), 5);
             break;

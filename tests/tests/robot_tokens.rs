@@ -9,22 +9,12 @@ mod common;
 use std::path::Path;
 use std::process::Output;
 
-use common::{fixture, stream_with, token_file, Cloud};
+use common::{acked, fixture, stream_with, token_file, Cloud};
 use semlink_proto::manifest::sha256_hex;
 
 fn stream_as(cloud: &Cloud, robot: &str, token: &Path, run_id: u64) -> Output {
     let extra = ["--robot-id", robot, "--max-retries", "0"];
     stream_with(cloud, &fixture(), token, run_id, &extra)
-}
-
-fn acked(out: &Output) -> u64 {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    summary["frames_acked"].as_u64().unwrap()
 }
 
 #[test]

@@ -12,7 +12,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{fixture, stream_with, token_file, Cloud};
+use common::{acked, fixture, stream_with, token_file, Cloud};
 use semlink_proto::manifest::sha256_hex;
 
 struct Pki {
@@ -117,16 +117,6 @@ fn tls_cloud(work: &Path, pki: &Pki, extra: &[&str]) -> Cloud {
     ];
     args.extend_from_slice(extra);
     Cloud::start_tls(work, &args)
-}
-
-fn acked(out: &Output) -> u64 {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    summary["frames_acked"].as_u64().unwrap()
 }
 
 fn stream(cloud: &Cloud, token: &Path, run: u64, extra: &[&str]) -> Output {

@@ -161,6 +161,7 @@ pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segment
     Ok((
         LiveMap {
             mapper,
+            frames: Arc::new(LatestSlot::default()),
             feed: Arc::new(MapFeed::default()),
             classes,
             resolution_m: settings.resolution_m,
@@ -185,17 +186,11 @@ pub fn spawn(
     let policy = map.as_ref().map_or(MapPolicy::default(), |(m, _)| m.policy);
     let (segmentation, poses) = match (map, &view.map) {
         (Some((settings, segmenter)), Some(live)) => {
-            let slot = Arc::new(LatestSlot::<SegmentInput>::default());
+            let slot = Arc::clone(&live.frames);
             let (pose_tx, pose_rx) = mpsc::channel();
             let frames = std::iter::from_fn({
                 let slot = Arc::clone(&slot);
-                let view = Arc::clone(&view);
-                move || {
-                    let frame = slot.take();
-                    let depth = &view.counts.segmentation_queue;
-                    depth.store(u64::from(slot.is_full()), Ordering::Relaxed);
-                    frame
-                }
+                move || slot.take()
             });
             let (scans, _seg) = spawn_segmentation_from(
                 segmenter,

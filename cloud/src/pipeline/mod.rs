@@ -31,7 +31,7 @@ use tokio::sync::mpsc;
 
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
-use crate::limits::Limits;
+use crate::limits::{max_frame_bytes, Limits};
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
@@ -335,6 +335,16 @@ impl RunWorker {
             detail: String::new(),
             decode_us: 0,
         };
+        // Bounded by the session's frame size: a message no codec could produce for
+        // it is refused before it reaches a decoder.
+        let bytes = prost::Message::encoded_len(&job.frame) as u64;
+        let max = max_frame_bytes(job.format.width, job.format.height);
+        if bytes > max {
+            let (w, h) = (job.format.width, job.format.height);
+            let why =
+                format!("frame of {bytes} bytes: a {w}x{h} session's frames are at most {max}");
+            return self.rejected(job, ack, why);
+        }
         // Sequences start at 1: without this a frame with no header (or 0) would
         // read as a duplicate and be acknowledged, i.e. dropped silently.
         let malformed = match &job.frame.header {
@@ -461,9 +471,6 @@ impl RunWorker {
                         }
                         MapPolicy::EveryFrame => slot.put_when_empty(input),
                     }
-                    let waiting = u64::from(slot.is_full());
-                    let depth = &self.view.counts.segmentation_queue;
-                    depth.store(waiting, Ordering::Relaxed);
                 }
                 let input = localize::LocalizerInput {
                     frame: pair,

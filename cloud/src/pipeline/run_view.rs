@@ -10,8 +10,10 @@ use std::time::SystemTime;
 
 use serde::Serialize;
 
+use super::live_map::LatestSlot;
 use super::map_feed::MapFeed;
-use super::mapping::SharedMapper;
+use super::mapping::{SegmentInput, SharedMapper};
+use super::replay::percentile;
 use crate::localize::trajectory::StampedPose;
 use crate::metrics::Metrics;
 
@@ -44,8 +46,7 @@ impl Recent {
             return (None, None);
         }
         v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-        (Some(at(0.5)), Some(at(0.95)))
+        (Some(percentile(&v, 0.5)), Some(percentile(&v, 0.95)))
     }
 }
 
@@ -64,8 +65,6 @@ pub struct StageCounts {
     pub skipped_segmentation: AtomicU64,
     /// Segmented but not fused: the tracker had no pose for it.
     pub skipped_no_pose: AtomicU64,
-    /// Frames waiting for segmentation (0 or 1: the newest-wins slot).
-    pub segmentation_queue: AtomicU64,
 }
 
 /// A class of the run's segmenter, for the viewer's legend.
@@ -79,6 +78,8 @@ pub struct ClassView {
 /// The live map of a run with `serve --map`.
 pub struct LiveMap {
     pub mapper: SharedMapper,
+    /// The frame waiting for segmentation (the newest-wins slot).
+    pub frames: Arc<LatestSlot<SegmentInput>>,
     pub feed: Arc<MapFeed>,
     pub classes: Vec<ClassView>,
     pub resolution_m: f64,
@@ -236,7 +237,10 @@ impl RunView {
             } else {
                 0
             },
-            segmentation: get(&c.segmentation_queue),
+            segmentation: self
+                .map
+                .as_ref()
+                .map_or(0, |m| u64::from(m.frames.is_full())),
         }
     }
 

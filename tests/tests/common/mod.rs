@@ -197,6 +197,17 @@ impl Drop for Cloud {
     }
 }
 
+/// `frames_acked` of a `semlink-edge stream --json` that must have succeeded.
+pub fn acked(out: &Output) -> u64 {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    summary["frames_acked"].as_u64().expect("frames_acked")
+}
+
 pub fn edge(args: &[&str]) -> Output {
     Command::new(bin("semlink-edge"))
         .args(args)
