@@ -7,7 +7,9 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
-use semlink_cloud::pipeline::offline::{track_dump, ColourPath, TrackCodec};
+use semlink_cloud::pipeline::offline::{
+    track_dump, ColourPath, FrameSelection, TrackCodec, TrackOutputs,
+};
 use semlink_cloud::pipeline::replay::LearnedArgs;
 use semlink_cloud::server::{serve, ServerConfig};
 
@@ -93,18 +95,34 @@ enum Command {
         jpeg_quality: u8,
         #[command(flatten)]
         learned: LearnedArgs,
-        /// Only the first N frames.
+        /// Only the first N frames (after --stride).
         #[arg(long)]
         frames: Option<usize>,
+        /// Every N-th frame: the same scene passed N times faster (fr1/rpy's later, faster
+        /// motion from its first seconds).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=30))]
+        stride: u64,
         /// The trajectory, as a TUM file (camera to world).
         #[arg(long)]
         out: PathBuf,
+        /// Plot the error against ground truth over time to this PNG (loop closures and
+        /// relocalizations marked), with the numbers in a CSV beside it.
+        #[arg(long)]
+        plot: Option<PathBuf>,
         /// Track without loop closure (odometry only), for comparison.
         #[arg(long)]
         no_loop_closure: bool,
         /// Also refine every PnP pose by ICP on the depth images.
         #[arg(long)]
         icp_refine: bool,
+        /// Local bundle adjustment after each keyframe, on its own thread (off by
+        /// default: it measured worse, see the README).
+        #[arg(long)]
+        local_ba: bool,
+        /// PnP against the reference keyframe first and the local map only when that
+        /// fails (the tracker before the local map), for comparison.
+        #[arg(long)]
+        keyframe_first: bool,
         #[arg(long)]
         json: bool,
     },
@@ -263,18 +281,33 @@ fn main() -> Result<()> {
             jpeg_quality,
             learned,
             frames,
+            stride,
             out,
+            plot,
             no_loop_closure,
             icp_refine,
+            local_ba,
+            keyframe_first,
             json,
         } => {
+            let selection = FrameSelection {
+                limit: frames,
+                stride: stride as usize,
+            };
+            let outputs = TrackOutputs {
+                trajectory: out.clone(),
+                plot,
+                progress: !json,
+            };
             let cfg = TrackerConfig {
                 loop_closure: !no_loop_closure,
                 icp_refine,
+                local_ba,
+                local_map_first: !keyframe_first,
                 ..TrackerConfig::default()
             };
             let report = ColourPath::new(codec, jpeg_quality, &learned)
-                .and_then(|colour| track_dump(&dump, codec, colour, frames, &out, !json, cfg))
+                .and_then(|colour| track_dump(&dump, codec, colour, selection, &outputs, cfg))
                 .with_context(|| format!("tracking {}", dump.display()))?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);

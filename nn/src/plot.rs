@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::{NnError, NnResult};
@@ -38,6 +39,13 @@ fn bounds(series: &[Series]) -> ((f64, f64), (f64, f64)) {
     ((x0 - xpad, x1 + xpad), (y0 - pad, y1 + pad))
 }
 
+/// Vertical lines at the x of events of one kind (a loop closure, a relocalization).
+#[derive(Debug, Clone)]
+pub struct Markers {
+    pub name: String,
+    pub xs: Vec<f64>,
+}
+
 /// One chart with a line (and dots) per series and a legend.
 pub fn line_plot(
     path: &Path,
@@ -45,6 +53,18 @@ pub fn line_plot(
     x_label: &str,
     y_label: &str,
     series: &[Series],
+) -> NnResult<()> {
+    line_plot_with_markers(path, title, x_label, y_label, series, &[])
+}
+
+/// [`line_plot`] with each kind of event drawn as dashed vertical lines in a colour of its own.
+pub fn line_plot_with_markers(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    markers: &[Markers],
 ) -> NnResult<()> {
     let err = |e: String| NnError::Plot(format!("{}: {e}", path.display()));
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
@@ -75,6 +95,18 @@ pub fn line_plot(
                 .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, color.filled())))
                 .map_err(|e| err(e.to_string()))?;
         }
+    }
+    for (i, m) in markers.iter().enumerate() {
+        let color = Palette99::pick(series.len() + i).stroke_width(1);
+        let lines =
+            m.xs.iter()
+                .filter(|x| x.is_finite())
+                .map(|&x| DashedPathElement::new(vec![(x, y0), (x, y1)], 4, 4, color));
+        chart
+            .draw_series(lines)
+            .map_err(|e| err(e.to_string()))?
+            .label(format!("{} ({})", m.name, m.xs.len()))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
     }
     chart
         .configure_series_labels()

@@ -92,6 +92,50 @@ impl Camera {
     }
 }
 
+/// The undistorted pinhole camera of a [`Camera`], with ORB-SLAM's RGB-D
+/// stereo baseline term: keypoints are undistorted once, then projection is linear.
+#[derive(Debug, Clone, Copy)]
+pub struct Pinhole {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// `fx · baseline` of the virtual stereo pair that turns depth into a
+    /// right-image coordinate (`u_r = u − bf / z`).
+    pub bf: f64,
+}
+
+/// ORB-SLAM's virtual baseline for RGB-D cameras (8 cm).
+pub const VIRTUAL_BASELINE_M: f64 = 0.08;
+
+impl Pinhole {
+    pub fn of(camera: &Camera) -> Self {
+        Self {
+            fx: camera.fx,
+            fy: camera.fy,
+            cx: camera.cx,
+            cy: camera.cy,
+            bf: camera.fx * VIRTUAL_BASELINE_M,
+        }
+    }
+
+    pub fn project(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
+        (p.z > 1e-6)
+            .then(|| Point2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+
+    /// The virtual right-image coordinate of a pixel at `depth`.
+    pub fn right(&self, u: f64, depth: f64) -> f64 {
+        u - self.bf / depth
+    }
+
+    /// The undistorted pixel of a distorted one.
+    pub fn undistort(&self, camera: &Camera, p: &Point2<f64>) -> Point2<f64> {
+        let (x, y) = camera.undistort_normalized(p.x, p.y);
+        Point2::new(self.fx * x + self.cx, self.fy * y + self.cy)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -23,6 +23,9 @@ pub struct TrajectoryError {
     /// RMSE over consecutive matched poses.
     pub rpe_trans_m: f64,
     pub rpe_rot_deg: f64,
+    /// The largest translation error between consecutive matched poses: a jump
+    /// (a wrong relocalization or loop closure) shows here, not in the RMSE.
+    pub rpe_trans_max_m: f64,
     /// RMSE over pose pairs one second apart (TUM's `evaluate_rpe.py` default).
     pub rpe_trans_m_per_s: f64,
     pub rpe_rot_deg_per_s: f64,
@@ -85,24 +88,33 @@ fn rmse(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
 }
 
+/// `(translation m, rotation deg)` error of each pose pair's relative motion.
 fn relative_errors(
     gt: &[Isometry3<f64>],
     est: &[Isometry3<f64>],
     pairs: &[(usize, usize)],
-) -> (f64, f64) {
-    let mut trans = Vec::with_capacity(pairs.len());
-    let mut rot = Vec::with_capacity(pairs.len());
-    for &(i, j) in pairs {
-        let dg = gt[i].inverse() * gt[j];
-        let de = est[i].inverse() * est[j];
-        let e = dg.inverse() * de;
-        trans.push(e.translation.vector.norm());
-        rot.push(e.rotation.angle().to_degrees());
-    }
-    (rmse(&trans), rmse(&rot))
+) -> (Vec<f64>, Vec<f64>) {
+    pairs
+        .iter()
+        .map(|&(i, j)| {
+            let dg = gt[i].inverse() * gt[j];
+            let de = est[i].inverse() * est[j];
+            let e = dg.inverse() * de;
+            (e.translation.vector.norm(), e.rotation.angle().to_degrees())
+        })
+        .unzip()
 }
 
-pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> TrajectoryError {
+/// Ground truth and estimate matched by timestamp, the estimate aligned.
+struct Matched {
+    stamps: Vec<u64>,
+    gt: Vec<Isometry3<f64>>,
+    est: Vec<Isometry3<f64>>,
+    /// Per matched pose: the aligned position's distance to ground truth.
+    ate: Vec<f64>,
+}
+
+fn matched(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Matched {
     let pairs = associate(gt, est, max_diff_ns);
     let g: Vec<Isometry3<f64>> = pairs
         .iter()
@@ -113,20 +125,60 @@ pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Tr
         .map(|&(_, j)| est[j].world_from_camera)
         .collect();
     let stamps: Vec<u64> = pairs.iter().map(|&(i, _)| gt[i].stamp_ns).collect();
-    let pg: Vec<Point3<f64>> = g
-        .iter()
-        .map(|p| Point3::from(p.translation.vector))
-        .collect();
-    let pe: Vec<Point3<f64>> = e
-        .iter()
-        .map(|p| Point3::from(p.translation.vector))
-        .collect();
+    let position = |p: &Isometry3<f64>| Point3::from(p.translation.vector);
+    let pg: Vec<Point3<f64>> = g.iter().map(position).collect();
+    let pe: Vec<Point3<f64>> = e.iter().map(position).collect();
     let align = align_rigid(&pe, &pg);
-    let mut ate: Vec<f64> = pe
+    let ate = pe
         .iter()
         .zip(&pg)
         .map(|(p, q)| (align * p - q).norm())
         .collect();
+    Matched {
+        stamps,
+        gt: g,
+        est: e,
+        ate,
+    }
+}
+
+/// One matched pose's error, for plotting error against time.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FrameError {
+    pub stamp_ns: u64,
+    /// Aligned position error (the ATE of this pose).
+    pub ate_m: f64,
+    /// Translation error of the motion from the previous matched pose (0 for the first).
+    pub step_m: f64,
+}
+
+pub fn per_frame_errors(
+    gt: &[StampedPose],
+    est: &[StampedPose],
+    max_diff_ns: u64,
+) -> Vec<FrameError> {
+    let m = matched(gt, est, max_diff_ns);
+    let consecutive: Vec<(usize, usize)> = (1..m.gt.len()).map(|k| (k - 1, k)).collect();
+    let (steps, _) = relative_errors(&m.gt, &m.est, &consecutive);
+    m.stamps
+        .iter()
+        .zip(&m.ate)
+        .enumerate()
+        .map(|(k, (&stamp_ns, &ate_m))| FrameError {
+            stamp_ns,
+            ate_m,
+            step_m: if k == 0 { 0.0 } else { steps[k - 1] },
+        })
+        .collect()
+}
+
+pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> TrajectoryError {
+    let Matched {
+        stamps,
+        gt: g,
+        est: e,
+        mut ate,
+    } = matched(gt, est, max_diff_ns);
     let ate_rmse = rmse(&ate);
     let ate_mean = if ate.is_empty() {
         f64::NAN
@@ -137,7 +189,8 @@ pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Tr
     let ate_median = ate.get(ate.len() / 2).copied().unwrap_or(f64::NAN);
     let ate_max = ate.last().copied().unwrap_or(f64::NAN);
     let per_frame: Vec<(usize, usize)> = (1..g.len()).map(|k| (k - 1, k)).collect();
-    let (rpe_t, rpe_r) = relative_errors(&g, &e, &per_frame);
+    let (steps_t, steps_r) = relative_errors(&g, &e, &per_frame);
+    let rpe_trans_max = steps_t.iter().copied().fold(f64::NAN, f64::max);
     // Each pose with the first one at least a second later, as evaluate_rpe.py.
     let per_second: Vec<(usize, usize)> = (0..stamps.len())
         .filter_map(|i| {
@@ -145,17 +198,18 @@ pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Tr
             (j < stamps.len()).then_some((i, j))
         })
         .collect();
-    let (rpe_ts, rpe_rs) = relative_errors(&g, &e, &per_second);
+    let (second_t, second_r) = relative_errors(&g, &e, &per_second);
     TrajectoryError {
-        matched: pairs.len(),
+        matched: stamps.len(),
         ate_rmse_m: ate_rmse,
         ate_mean_m: ate_mean,
         ate_median_m: ate_median,
         ate_max_m: ate_max,
-        rpe_trans_m: rpe_t,
-        rpe_rot_deg: rpe_r,
-        rpe_trans_m_per_s: rpe_ts,
-        rpe_rot_deg_per_s: rpe_rs,
+        rpe_trans_m: rmse(&steps_t),
+        rpe_rot_deg: rmse(&steps_r),
+        rpe_trans_max_m: rpe_trans_max,
+        rpe_trans_m_per_s: rmse(&second_t),
+        rpe_rot_deg_per_s: rmse(&second_r),
     }
 }
 
@@ -164,7 +218,7 @@ impl TrajectoryError {
         format!(
             "matched poses      {}\n\
              ATE RMSE           {:.4} m  (mean {:.4}, median {:.4}, max {:.4})\n\
-             RPE per frame      {:.4} m  {:.3} deg  (RMSE)\n\
+             RPE per frame      {:.4} m  {:.3} deg  (RMSE; largest step error {:.4} m)\n\
              RPE per second     {:.4} m  {:.3} deg  (RMSE)\n",
             self.matched,
             self.ate_rmse_m,
@@ -173,6 +227,7 @@ impl TrajectoryError {
             self.ate_max_m,
             self.rpe_trans_m,
             self.rpe_rot_deg,
+            self.rpe_trans_max_m,
             self.rpe_trans_m_per_s,
             self.rpe_rot_deg_per_s
         )

@@ -10,13 +10,48 @@ use super::camera::Camera;
 
 pub type CvResult<T> = opencv::Result<T>;
 
-/// ORB keypoints (distorted pixel coordinates) and their descriptors.
+/// An ORB descriptor's 256 bits.
+pub type Descriptor = [u8; 32];
+
+/// ORB keypoints (distorted pixel coordinates) and their descriptors, as an
+/// OpenCV matrix for the brute-force matcher and as bytes for guided matching.
 pub struct Features {
     pub keypoints: Vec<Point2<f64>>,
+    /// Pyramid level of each keypoint (scale 1.2^level).
+    pub levels: Vec<u8>,
     pub descriptors: Mat,
+    pub bits: Vec<Descriptor>,
+}
+
+/// Hamming distance of two ORB descriptors.
+pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
+    let word = |d: &Descriptor, i: usize| {
+        u64::from_le_bytes([
+            d[i],
+            d[i + 1],
+            d[i + 2],
+            d[i + 3],
+            d[i + 4],
+            d[i + 5],
+            d[i + 6],
+            d[i + 7],
+        ])
+    };
+    (0..4)
+        .map(|k| (word(a, 8 * k) ^ word(b, 8 * k)).count_ones())
+        .sum()
 }
 
 impl Features {
+    pub fn try_clone(&self) -> CvResult<Self> {
+        Ok(Self {
+            keypoints: self.keypoints.clone(),
+            levels: self.levels.clone(),
+            descriptors: self.descriptors.try_clone()?,
+            bits: self.bits.clone(),
+        })
+    }
+
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }
@@ -58,9 +93,20 @@ impl OrbExtractor {
             .iter()
             .map(|k| Point2::new(f64::from(k.pt().x), f64::from(k.pt().y)))
             .collect();
+        let levels = kps.iter().map(|k| k.octave().clamp(0, 255) as u8).collect();
+        let mut bits = Vec::with_capacity(kps.len());
+        for row in 0..descriptors.rows() {
+            let mut d = [0u8; 32];
+            for (i, b) in d.iter_mut().enumerate() {
+                *b = *descriptors.at_2d::<u8>(row, i as i32)?;
+            }
+            bits.push(d);
+        }
         Ok(Features {
             keypoints,
+            levels,
             descriptors,
+            bits,
         })
     }
 }
@@ -119,6 +165,8 @@ pub struct PnpResult {
     /// Maps reference-frame points into the current camera frame.
     pub cur_from_ref: Isometry3<f64>,
     pub inliers: usize,
+    /// Indices of the inlier correspondences.
+    pub inlier_indices: Vec<usize>,
 }
 
 fn camera_matrix(cam: &Camera) -> CvResult<Mat> {
@@ -181,5 +229,10 @@ pub fn pnp_ransac(
             UnitQuaternion::from_scaled_axis(axis),
         ),
         inliers: inliers.len(),
+        inlier_indices: inliers
+            .iter()
+            .filter_map(|i| usize::try_from(i).ok())
+            .filter(|&i| i < object.len())
+            .collect(),
     }))
 }

@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 
+use apex_solver::core::loss_functions::HuberLoss;
 use apex_solver::core::problem::Problem;
 use apex_solver::manifold::se3::SE3;
 use apex_solver::manifold::ManifoldType;
@@ -20,13 +21,14 @@ pub struct Edge {
     pub is_loop: bool,
 }
 
-fn params(p: &Isometry3<f64>) -> DVector<f64> {
+/// apex-solver's SE3 parameters: translation, then the quaternion (w, x, y, z).
+pub(crate) fn params(p: &Isometry3<f64>) -> DVector<f64> {
     let t = p.translation.vector;
     let q = p.rotation.quaternion();
     DVector::from_vec(vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k])
 }
 
-fn from_params(s: &[f64]) -> Option<Isometry3<f64>> {
+pub(crate) fn from_params(s: &[f64]) -> Option<Isometry3<f64>> {
     if s.len() != 7 || !s.iter().all(|v| v.is_finite()) {
         return None;
     }
@@ -35,6 +37,9 @@ fn from_params(s: &[f64]) -> Option<Isometry3<f64>> {
         UnitQuaternion::from_quaternion(Quaternion::new(s[3], s[4], s[5], s[6])),
     ))
 }
+
+/// Huber scale of loop edges (the SE(3) log residual: metres and radians).
+const LOOP_HUBER: f64 = 0.05;
 
 /// Optimizes `poses` (keyframe id → camera-to-world) given the edges, the
 /// first keyframe held fixed. Returns the new poses, or `None` if the solver
@@ -59,8 +64,16 @@ pub fn optimize(poses: &[Isometry3<f64>], edges: &[Edge]) -> Option<Vec<Isometry
         let t = e.relative.translation.vector;
         let q = *e.relative.rotation.quaternion();
         let measurement = SE3::from_translation_quaternion(t, q);
+        // A robust kernel on loop edges: one wrong loop bends the graph by a
+        // bounded amount instead of quadratically.
+        let loss: Option<Box<dyn apex_solver::core::loss_functions::LossFunction + Send + Sync>> =
+            if e.is_loop {
+                Some(Box::new(HuberLoss::new(LOOP_HUBER).ok()?))
+            } else {
+                None
+            };
         problem
-            .try_add_residual_block(&[a, b], Box::new(BetweenFactor::new(measurement)), None)
+            .try_add_residual_block(&[a, b], Box::new(BetweenFactor::new(measurement)), loss)
             .ok()?;
     }
     let config = LevenbergMarquardtConfig::new().with_max_iterations(50);

@@ -2,6 +2,8 @@
 //! come in over a bounded channel (the decoder blocks when tracking falls
 //! behind, so no frame is skipped unseen), poses go out over another, and
 //! after a loop closure the moved keyframe poses go out too, for the mapper.
+//! Local BA (ORB-SLAM's local mapping) and loop closing run on threads of
+//! their own beside it.
 
 use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::thread::JoinHandle;
@@ -10,7 +12,8 @@ use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 
 use crate::localize::tracker::{
-    LoopCloser, LoopJob, LoopResult, LostFrame, TrackOutput, Tracker, TrackerConfig,
+    local_ba, BaJob, BaResult, LoopCloser, LoopInput, LoopResult, LostFrame, TrackOutput, Tracker,
+    TrackerConfig,
 };
 use crate::localize::trajectory::StampedPose;
 
@@ -44,7 +47,14 @@ pub struct Localizer {
 pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> {
     let (input, rx) = mpsc::sync_channel::<LocalizerInput>(capacity);
     let (tx, events) = mpsc::sync_channel::<LocalizerEvent>(capacity);
-    let (job_tx, job_rx) = mpsc::channel::<LoopJob>();
+    let (job_tx, job_rx) = mpsc::channel::<LoopInput>();
+    let (ba_tx, ba_rx) = mpsc::channel::<BaJob>();
+    let (ba_done_tx, ba_done) = mpsc::channel::<Option<BaResult>>();
+    // Only a tracker with local BA gets its thread (a run's threads count
+    // against the service's limits).
+    if cfg.local_ba {
+        spawn_local_ba(ba_rx, ba_done_tx)?;
+    }
     let (loop_tx, loop_rx) = mpsc::channel::<LoopResult>();
     // ORB-SLAM's split: loop closing beside tracking, so that a keyframe's
     // loop search and graph optimization do not hold up the next frame.
@@ -82,6 +92,18 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                 tx.send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
                     .is_ok()
             };
+            // One BA job at a time; its result is taken when the next keyframe
+            // is made (or at the end), so a replay gives the same poses every
+            // time. The wait is rare: a BA takes less than the frames between
+            // two keyframes.
+            let mut ba_outstanding = false;
+            let take_ba = |tracker: &mut Tracker, outstanding: &mut bool| {
+                if std::mem::take(outstanding) {
+                    if let Ok(Some(result)) = ba_done.recv() {
+                        tracker.apply_ba(result);
+                    }
+                }
+            };
             for LocalizerInput { frame, intrinsics } in rx {
                 let mut moved = false;
                 while let Ok(result) = loop_rx.try_recv() {
@@ -91,6 +113,12 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     moved = true;
                 }
                 let mut out = tracker.track(&frame, &intrinsics);
+                if tracker.wants_ba() {
+                    take_ba(&mut tracker, &mut ba_outstanding);
+                    if let Some(job) = tracker.take_ba_job() {
+                        ba_outstanding = ba_tx.send(job).is_ok();
+                    }
+                }
                 for job in tracker.take_loop_jobs() {
                     let _ = job_tx.send(job);
                 }
@@ -99,7 +127,12 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     return;
                 }
             }
-            // The input ended: let loop closing finish what it has.
+            // The input ended: let local BA and loop closing finish what they have.
+            take_ba(&mut tracker, &mut ba_outstanding);
+            drop(ba_tx);
+            for job in tracker.take_loop_jobs() {
+                let _ = job_tx.send(job);
+            }
             drop(job_tx);
             for result in loop_rx.iter() {
                 if !publish_moved(&mut tracker, result) {
@@ -118,6 +151,32 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
         events,
         thread,
     })
+}
+
+/// ORB-SLAM's local mapping role: one window at a time, answered in order.
+fn spawn_local_ba(
+    jobs: mpsc::Receiver<BaJob>,
+    done: mpsc::Sender<Option<BaResult>>,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("local-ba".into())
+        .spawn(move || {
+            for job in jobs {
+                let started = std::time::Instant::now();
+                let result = local_ba::solve(&job);
+                tracing::debug!(
+                    keyframes = job.keyframes.len(),
+                    points = job.points.len(),
+                    observations = job.observations.len(),
+                    ms = started.elapsed().as_secs_f64() * 1e3,
+                    solved = result.is_some(),
+                    "local BA"
+                );
+                if done.send(result).is_err() {
+                    return;
+                }
+            }
+        })
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@
 //! ([`live_map`]). Each run has a [`RunView`] the HTTP API reads. Shutdown: the
 //! worker ends when every sender is dropped, flushing the aligner.
 
+pub mod error_plot;
 pub mod live_map;
 pub mod localize;
 pub mod map_eval;

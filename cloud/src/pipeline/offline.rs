@@ -1,7 +1,7 @@
 //! `semlink-cloud track`: a recorded dump through a colour codec (as the
 //! cloud would receive it) and the localization thread, offline.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
@@ -9,8 +9,8 @@ use semlink_rgbd::tum::TumDump;
 
 use super::localize::{spawn, LocalizerEvent, LocalizerInput};
 use super::replay::{frame_bar, percentile, spawn_decoder};
-pub use super::replay::{ColourPath, TrackCodec};
-use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
+pub use super::replay::{ColourPath, FrameSelection, TrackCodec};
+use crate::localize::evaluate::{evaluate, per_frame_errors, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::tracker::{LostFrame, TrackState, TrackerConfig};
 use crate::localize::trajectory::{write_tum, StampedPose};
 use crate::{CloudError, CloudResult};
@@ -19,6 +19,8 @@ use crate::{CloudError, CloudResult};
 pub struct TrackReport {
     pub dump: String,
     pub codec: TrackCodec,
+    /// Every `stride`-th frame of the dump was tracked.
+    pub stride: usize,
     pub frames: usize,
     pub tracked: usize,
     pub depth_only: usize,
@@ -31,24 +33,36 @@ pub struct TrackReport {
     pub track_ms_p95: f64,
     /// Against the dump's groundtruth.txt, when it has one.
     pub error: Option<TrajectoryError>,
+    /// The per-frame error plot and its CSV, when asked for and there is ground truth.
+    pub plot: Option<String>,
     #[serde(skip)]
     pub trajectory: Vec<StampedPose>,
+}
+
+/// What `track` does beside tracking: where the trajectory and the error plot go.
+pub struct TrackOutputs {
+    pub trajectory: PathBuf,
+    /// Error against ground truth over time (PNG, with a CSV beside it).
+    pub plot: Option<PathBuf>,
+    pub progress: bool,
 }
 
 pub fn track_dump(
     dir: &Path,
     codec: TrackCodec,
     colour: ColourPath,
-    limit: Option<usize>,
-    out: &Path,
-    progress: bool,
+    selection: FrameSelection,
+    outputs: &TrackOutputs,
     cfg: TrackerConfig,
 ) -> CloudResult<TrackReport> {
     let dump = TumDump::open(dir).map_err(|e| CloudError::Internal(e.to_string()))?;
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
         CloudError::Internal(format!("{}: no camera.txt / intrinsics", dir.display()))
     })?;
-    let n = limit.unwrap_or(dump.len()).min(dump.len());
+    let indices = selection.indices(dump.len());
+    let n = indices.len();
+    let out = outputs.trajectory.as_path();
+    let progress = outputs.progress;
     let groundtruth: Option<Vec<StampedPose>> = dump
         .groundtruth()
         .map(|gt| gt.iter().map(StampedPose::from).collect());
@@ -58,7 +72,7 @@ pub fn track_dump(
     let feeder = {
         let input = loc.input;
         let intrinsics = intrinsics.clone();
-        spawn_decoder(dump, colour, n, move |frame| {
+        spawn_decoder(dump, colour, indices, move |frame| {
             input
                 .send(LocalizerInput {
                     frame,
@@ -69,12 +83,14 @@ pub fn track_dump(
     };
     let mut times = Vec::new();
     let mut states = Vec::new();
+    let mut events = PlotEvents::default();
     let mut finished = None;
     for event in loc.events.iter() {
         match event {
             LocalizerEvent::Pose(p) => {
                 times.push(p.ms);
                 states.push(p.state);
+                events.note(&p);
                 if let Some(b) = &bar {
                     b.inc(1);
                 }
@@ -109,9 +125,19 @@ pub fn track_dump(
     let error = groundtruth
         .as_ref()
         .map(|gt| evaluate(gt, &trajectory, DEFAULT_MAX_DIFF_NS));
+    let plot = match (&outputs.plot, &groundtruth) {
+        (Some(path), Some(gt)) => {
+            let errors = per_frame_errors(gt, &trajectory, DEFAULT_MAX_DIFF_NS);
+            let title = format!("{} ({codec:?}, stride {})", dir.display(), selection.stride);
+            super::error_plot::write(path, &title, &errors, &events)?;
+            Some(path.display().to_string())
+        }
+        _ => None,
+    };
     Ok(TrackReport {
         dump: dir.display().to_string(),
         codec,
+        stride: selection.stride.max(1),
         frames: n,
         tracked: trajectory.len(),
         depth_only: count(TrackState::TrackedDepthOnly),
@@ -123,8 +149,30 @@ pub fn track_dump(
         track_ms_median: percentile(&times, 0.5),
         track_ms_p95: percentile(&times, 0.95),
         error,
+        plot,
         trajectory,
     })
+}
+
+/// Stamps of the frames where something happened that can explain a jump.
+#[derive(Default)]
+pub struct PlotEvents {
+    pub loop_closed: Vec<u64>,
+    pub relocalized: Vec<u64>,
+    pub lost: Vec<u64>,
+}
+
+impl PlotEvents {
+    fn note(&mut self, p: &crate::localize::tracker::TrackOutput) {
+        if p.loop_closed {
+            self.loop_closed.push(p.stamp_ns);
+        }
+        match p.state {
+            TrackState::Relocalized => self.relocalized.push(p.stamp_ns),
+            TrackState::Lost => self.lost.push(p.stamp_ns),
+            _ => {}
+        }
+    }
 }
 
 impl TrackReport {

@@ -206,41 +206,47 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     let skipped = Arc::clone(&not_segmented);
     let pace = args.pace;
     let colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned)?;
-    let decoder = spawn_paced_decoder(dump, colour, n, (pace, Speed(args.speed)), move |frame| {
-        let received = Instant::now();
-        let frame = Arc::new(frame);
-        if let Some(loc) = &loc_input {
-            let sent = loc.send(LocalizerInput {
-                frame: (*frame).clone(),
-                intrinsics: k.clone(),
-            });
-            if sent.is_err() {
-                return false;
-            }
-        }
-        if let Some(b) = &bar_feed {
-            b.inc(1);
-        }
-        let job = SegmentInput {
-            frame,
-            intrinsics: k.clone(),
-            received,
-        };
-        match pace {
-            // As frames come from a robot: every frame is tracked, but when segmentation
-            // is behind, a frame is left out of the map rather than queued (bounded
-            // latency, as the edge drops rather than delays when its link is slow).
-            Pace::Recorded => match seg_input.try_send(job) {
-                Ok(()) => true,
-                Err(TrySendError::Full(_)) => {
-                    skipped.fetch_add(1, Ordering::Relaxed);
-                    true
+    let decoder = spawn_paced_decoder(
+        dump,
+        colour,
+        (0..n).collect(),
+        (pace, Speed(args.speed)),
+        move |frame| {
+            let received = Instant::now();
+            let frame = Arc::new(frame);
+            if let Some(loc) = &loc_input {
+                let sent = loc.send(LocalizerInput {
+                    frame: (*frame).clone(),
+                    intrinsics: k.clone(),
+                });
+                if sent.is_err() {
+                    return false;
                 }
-                Err(TrySendError::Disconnected(_)) => false,
-            },
-            Pace::Fast => seg_input.send(job).is_ok(),
-        }
-    })?;
+            }
+            if let Some(b) = &bar_feed {
+                b.inc(1);
+            }
+            let job = SegmentInput {
+                frame,
+                intrinsics: k.clone(),
+                received,
+            };
+            match pace {
+                // As frames come from a robot: every frame is tracked, but when segmentation
+                // is behind, a frame is left out of the map rather than queued (bounded
+                // latency, as the edge drops rather than delays when its link is slow).
+                Pace::Recorded => match seg_input.try_send(job) {
+                    Ok(()) => true,
+                    Err(TrySendError::Full(_)) => {
+                        skipped.fetch_add(1, Ordering::Relaxed);
+                        true
+                    }
+                    Err(TrySendError::Disconnected(_)) => false,
+                },
+                Pace::Fast => seg_input.send(job).is_ok(),
+            }
+        },
+    )?;
     let unreadable = decoder
         .join()
         .map_err(|_| CloudError::Internal("the decode thread panicked".into()))??;

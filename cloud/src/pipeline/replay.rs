@@ -115,21 +115,43 @@ pub enum Pace {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Speed(pub f64);
 
-/// Starts the decode thread over the first `n` frames; `sink` gets each decoded frame and
-/// returns false to stop. Unreadable frames are reported and skipped.
+/// Which of a dump's frames a replay takes: every `stride`-th (a camera moving
+/// `stride` times faster at the same frame rate), at most `limit` of them.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameSelection {
+    pub limit: Option<usize>,
+    pub stride: usize,
+}
+
+impl FrameSelection {
+    pub fn first(limit: Option<usize>) -> Self {
+        Self { limit, stride: 1 }
+    }
+
+    /// Indices into a dump of `len` frames.
+    pub fn indices(&self, len: usize) -> Vec<usize> {
+        (0..len)
+            .step_by(self.stride.max(1))
+            .take(self.limit.unwrap_or(usize::MAX))
+            .collect()
+    }
+}
+
+/// Starts the decode thread over the frames at `indices`; `sink` gets each decoded frame
+/// and returns false to stop. Unreadable frames are reported and skipped.
 pub fn spawn_decoder(
     dump: TumDump,
     colour: ColourPath,
-    n: usize,
+    indices: Vec<usize>,
     sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
 ) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
-    spawn_paced_decoder(dump, colour, n, (Pace::Fast, Speed(1.0)), sink)
+    spawn_paced_decoder(dump, colour, indices, (Pace::Fast, Speed(1.0)), sink)
 }
 
 pub fn spawn_paced_decoder(
     dump: TumDump,
     mut colour: ColourPath,
-    n: usize,
+    indices: Vec<usize>,
     (pace, speed): (Pace, Speed),
     mut sink: impl FnMut(RgbdFrame) -> bool + Send + 'static,
 ) -> CloudResult<std::thread::JoinHandle<CloudResult<Vec<LostFrame>>>> {
@@ -139,8 +161,11 @@ pub fn spawn_paced_decoder(
             let stamps = dump.associated_stamps();
             let mut unreadable = Vec::new();
             let started = std::time::Instant::now();
-            let first = stamps.first().map_or(0, |s| s.0);
-            for i in 0..n.min(dump.len()) {
+            let first = indices
+                .first()
+                .and_then(|&i| stamps.get(i))
+                .map_or(0, |s| s.0);
+            for i in indices.into_iter().filter(|&i| i < dump.len()) {
                 if pace == Pace::Recorded {
                     let since_first = stamps.get(i).map_or(0, |s| s.0.saturating_sub(first));
                     let due =

@@ -7,8 +7,9 @@
 
 use nalgebra::{Isometry3, Point3};
 
+use super::estimate::pnp_verify;
 use super::relocalize::similarity;
-use super::{pnp_verify, TrackerConfig};
+use super::TrackerConfig;
 use crate::localize::camera::Camera;
 use crate::localize::features::{CvResult, Features, Matcher};
 use crate::localize::graph::{self, Edge};
@@ -26,6 +27,12 @@ pub struct LoopJob {
     pub(super) odometry: Option<Edge>,
 }
 
+/// What the tracker sends: a new keyframe, or keyframe poses local BA refined.
+pub enum LoopInput {
+    Keyframe(Box<LoopJob>),
+    Refined(Vec<(usize, Isometry3<f64>)>),
+}
+
 /// Optimized poses of keyframes `0..corrected.len()` after a loop `from → to`.
 pub struct LoopResult {
     pub(super) corrected: Vec<Isometry3<f64>>,
@@ -40,7 +47,17 @@ pub struct LoopCloser {
     /// This stage's own keyframe poses: chained from odometry, then optimized.
     poses: Vec<Isometry3<f64>>,
     edges: Vec<Edge>,
+    /// A verified loop waiting for a next keyframe to confirm it:
+    /// `(keyframe, old keyframe, relative)`.
+    pending: Option<(usize, usize, Isometry3<f64>)>,
+    /// Loops verified but refused as implausible corrections.
+    pub refused: usize,
 }
+
+/// A confirming loop is from one of the next keyframes, to an old keyframe
+/// this close to the first one's.
+const CONFIRM_WITHIN_KEYFRAMES: usize = 2;
+const CONFIRM_NEAR_KEYFRAMES: usize = 3;
 
 impl LoopCloser {
     pub fn new(cfg: TrackerConfig) -> CvResult<Self> {
@@ -50,10 +67,39 @@ impl LoopCloser {
             keyframes: Vec::new(),
             poses: Vec::new(),
             edges: Vec::new(),
+            pending: None,
+            refused: 0,
         })
     }
 
-    pub fn process(&mut self, job: LoopJob) -> Option<LoopResult> {
+    pub fn process(&mut self, input: LoopInput) -> Option<LoopResult> {
+        match input {
+            LoopInput::Keyframe(job) => self.keyframe(*job),
+            LoopInput::Refined(poses) => {
+                self.refine(&poses);
+                None
+            }
+        }
+    }
+
+    /// Local BA moved these keyframes: their poses, and the odometry edges
+    /// between two of them, follow.
+    fn refine(&mut self, poses: &[(usize, Isometry3<f64>)]) {
+        let mut moved = vec![false; self.poses.len()];
+        for &(id, p) in poses {
+            if let Some(slot) = self.poses.get_mut(id) {
+                *slot = p;
+                moved[id] = true;
+            }
+        }
+        for e in self.edges.iter_mut().filter(|e| !e.is_loop) {
+            if moved.get(e.from) == Some(&true) && moved.get(e.to) == Some(&true) {
+                e.relative = self.poses[e.from].inverse() * self.poses[e.to];
+            }
+        }
+    }
+
+    fn keyframe(&mut self, job: LoopJob) -> Option<LoopResult> {
         if job.id != self.keyframes.len() {
             tracing::warn!(
                 got = job.id,
@@ -75,7 +121,27 @@ impl LoopCloser {
         self.poses.push(pose);
         self.keyframes.push(job);
         let id = self.keyframes.len() - 1;
-        let (from, relative) = self.detect(id)?;
+        let (from, relative, confident) = self.detect(id)?;
+        if !self.plausible(from, id, &relative) {
+            self.refused += 1;
+            return None;
+        }
+        if self.cfg.loop_consistency && !confident {
+            let confirmed = self.pending.filter(|&(kf, old, _)| {
+                id - kf <= CONFIRM_WITHIN_KEYFRAMES && old.abs_diff(from) <= CONFIRM_NEAR_KEYFRAMES
+            });
+            let Some((kf, old, first)) = confirmed else {
+                self.pending = Some((id, from, relative));
+                return None;
+            };
+            self.pending = None;
+            self.edges.push(Edge {
+                from: old,
+                to: kf,
+                relative: first,
+                is_loop: true,
+            });
+        }
         self.edges.push(Edge {
             from,
             to: id,
@@ -92,9 +158,38 @@ impl LoopCloser {
         })
     }
 
+    /// A loop's correction must be one the path between its keyframes could
+    /// have drifted: a large one is a wrong match that PnP happened to support.
+    fn plausible(&self, from: usize, to: usize, relative: &Isometry3<f64>) -> bool {
+        let path: f64 = self
+            .edges
+            .iter()
+            .filter(|e| !e.is_loop && e.from >= from && e.to <= to)
+            .map(|e| e.relative.translation.vector.norm())
+            .sum();
+        let current = self.poses[from].inverse() * self.poses[to];
+        let correction = relative.inverse() * current;
+        let metres = correction.translation.vector.norm();
+        let degrees = correction.rotation.angle().to_degrees();
+        let ok = metres
+            <= self.cfg.loop_max_correction_m + self.cfg.loop_max_correction_ratio * path
+            && degrees <= self.cfg.loop_max_correction_deg;
+        if !ok {
+            tracing::info!(
+                keyframe = to,
+                with = from,
+                metres,
+                degrees,
+                path,
+                "loop refused: implausible correction"
+            );
+        }
+        ok
+    }
+
     /// A verified older keyframe seeing the same place as `id`, with the pose
     /// of `id` in its frame.
-    fn detect(&self, id: usize) -> Option<(usize, Isometry3<f64>)> {
+    fn detect(&self, id: usize) -> Option<(usize, Isometry3<f64>, bool)> {
         if id < self.cfg.loop_min_gap {
             return None;
         }
@@ -110,7 +205,7 @@ impl LoopCloser {
                 break;
             }
             let old = &self.keyframes[cand];
-            let Some((cur_from_ref, inliers)) = pnp_verify(
+            let Some((cur_from_ref, inliers, matched)) = pnp_verify(
                 &self.matcher,
                 &new.camera,
                 &old.features,
@@ -126,7 +221,9 @@ impl LoopCloser {
                 inliers,
                 "loop candidate"
             );
-            if inliers < self.cfg.loop_min_inliers {
+            if inliers < self.cfg.loop_min_inliers
+                || (inliers as f64) < self.cfg.loop_min_inlier_ratio * matched as f64
+            {
                 continue;
             }
             let initial = cur_from_ref.inverse();
@@ -140,8 +237,71 @@ impl LoopCloser {
                 similarity = sim,
                 "loop found"
             );
-            return Some((cand, relative));
+            let confident = inliers >= self.cfg.loop_confident_inliers;
+            return Some((cand, relative, confident));
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// A closer holding a straight 6-keyframe path, 5 cm per keyframe.
+    fn closer_on_a_line() -> LoopCloser {
+        let mut c = LoopCloser::new(TrackerConfig::default()).expect("matcher");
+        let step = Isometry3::translation(0.05, 0.0, 0.0);
+        for i in 0..6 {
+            c.poses
+                .push(Isometry3::translation(0.05 * i as f64, 0.0, 0.0));
+            if i > 0 {
+                c.edges.push(Edge {
+                    from: i - 1,
+                    to: i,
+                    relative: step,
+                    is_loop: false,
+                });
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn a_loop_whose_correction_the_path_cannot_explain_is_refused() {
+        let c = closer_on_a_line();
+        let current = c.poses[0].inverse() * c.poses[5];
+        // 1 cm and 1 degree of drift over 25 cm of path: a real loop.
+        let small =
+            current * Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.017));
+        assert!(c.plausible(0, 5, &small));
+        // A match with a view 60 cm away (a repeated texture): refused.
+        let far = current * Isometry3::translation(0.6, 0.0, 0.0);
+        assert!(!c.plausible(0, 5, &far));
+        // Or turned by 40 degrees.
+        let turned = current * Isometry3::new(Vector3::zeros(), Vector3::new(0.0, 0.7, 0.0));
+        assert!(!c.plausible(0, 5, &turned));
+    }
+
+    #[test]
+    fn refined_poses_rewrite_the_odometry_between_them() {
+        let mut c = closer_on_a_line();
+        let moved = Isometry3::translation(0.06, 0.01, 0.0);
+        c.refine(&[(1, moved), (2, Isometry3::translation(0.11, 0.01, 0.0))]);
+        assert_eq!(c.poses[1], moved);
+        let e = c
+            .edges
+            .iter()
+            .find(|e| e.from == 1 && e.to == 2)
+            .expect("edge");
+        assert!((e.relative.translation.vector - Vector3::new(0.05, 0.0, 0.0)).norm() < 1e-12);
+        // The edge into the first refined keyframe keeps its measurement.
+        let e = c
+            .edges
+            .iter()
+            .find(|e| e.from == 0 && e.to == 1)
+            .expect("edge");
+        assert!((e.relative.translation.vector.x - 0.05).abs() < 1e-12);
     }
 }

@@ -1,80 +1,53 @@
-//! Frame-to-keyframe RGB-D tracking with relocalization and loop closure
-//! (ORB-SLAM's tracking and loop-closing roles, without its map):
+//! RGB-D tracking against a local map, with local bundle adjustment,
+//! relocalization and loop closure (ORB-SLAM's tracking, local mapping and
+//! loop-closing roles):
 //!
-//! 1. ORB features of the frame, matched to the reference keyframe's, whose
-//!    keypoints carry 3D points from its (bit-exact) depth;
-//! 2. PnP RANSAC for the pose, then point-to-plane ICP on the depth images to
-//!    refine it; when colour fails (soft decoded frames, no texture) ICP alone
-//!    from the last motion;
-//! 3. a new keyframe when the view has moved on, with an odometry edge;
-//! 4. lost → relocalization against every keyframe, ranked by a global
-//!    thumbnail descriptor; the frame is reported lost if none verifies;
-//! 5. at each new keyframe, loop candidates (global descriptor, not recent)
-//!    verified by PnP + ICP, then pose-graph optimization; frames are stored
-//!    relative to their keyframe, so they move with it.
+//! 1. ORB features of the frame; keypoints with depth carry 3D points;
+//! 2. the motion model (constant velocity) predicts the pose, the local map's
+//!    points (those of the reference keyframe and its covisible keyframes)
+//!    are matched by projection around the prediction, and the pose is
+//!    refined against them (motion-only BA, Huber, outlier rounds);
+//! 3. when that fails: PnP RANSAC against the reference keyframe's keypoints
+//!    as the prediction instead; when colour fails (soft decoded frames, no
+//!    texture) point-to-plane ICP on the depth images alone;
+//! 4. a new keyframe when the view has moved on: its matched keypoints join
+//!    their map points, the others with depth make new points; a local BA job
+//!    for the window of newest keyframes goes to its own thread;
+//! 5. lost → relocalization against every keyframe, ranked by a global
+//!    thumbnail descriptor, verified by PnP and the local map;
+//! 6. at each new keyframe, loop candidates verified by PnP + ICP, accepted
+//!    only when consistent and plausible, then pose-graph optimization with a
+//!    robust kernel; frames and points are stored relative to their keyframe,
+//!    so they move with it.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Point2, Point3};
-use opencv::prelude::MatTraitConst;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
+mod config;
+mod estimate;
+pub mod guided_match;
+mod keyframes;
+pub mod local_ba;
 mod loop_closer;
+pub mod map_points;
 mod relocalize;
 
-pub use loop_closer::{LoopCloser, LoopJob, LoopResult};
+pub use config::TrackerConfig;
+pub use local_ba::{BaJob, BaResult};
+pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
-use super::camera::Camera;
-use super::features::{pnp_ransac, CvResult, Features, Matcher, OrbExtractor};
-use super::graph::Edge;
-use super::icp::{self, Surface, UndistortGrid};
+use super::camera::{Camera, Pinhole};
+use super::features::{CvResult, Features, Matcher, OrbExtractor};
+use super::icp::{Surface, UndistortGrid};
 use super::trajectory::StampedPose;
-
-#[derive(Debug, Clone)]
-pub struct TrackerConfig {
-    pub orb_features: i32,
-    /// PnP inliers needed to accept a pose.
-    pub min_inliers: usize,
-    /// New keyframe when inliers fall below this share of the keyframe's.
-    pub keyframe_inlier_ratio: f64,
-    pub keyframe_max_translation_m: f64,
-    pub keyframe_max_rotation_deg: f64,
-    /// Loop candidates must be at least this many keyframes older.
-    pub loop_min_gap: usize,
-    pub loop_min_inliers: usize,
-    pub loop_min_similarity: f32,
-    pub max_depth_m: f64,
-    pub loop_closure: bool,
-    /// Also refine PnP poses by ICP on the depth images. Off by default:
-    /// on fr1/rpy's fast rotations (up to 4 deg per frame, motion-blurred
-    /// depth) it made ATE worse (4.3 cm against 2.6 cm). ICP alone still
-    /// tracks the frames where colour gives too few matches.
-    pub icp_refine: bool,
-}
-
-impl Default for TrackerConfig {
-    fn default() -> Self {
-        Self {
-            orb_features: 1000,
-            min_inliers: 25,
-            keyframe_inlier_ratio: 0.5,
-            keyframe_max_translation_m: 0.10,
-            keyframe_max_rotation_deg: 10.0,
-            loop_min_gap: 15,
-            loop_min_inliers: 60,
-            // Set on 7-Scenes redkitchen (never on the TUM test excerpt): at
-            // 0.85 its one revisit (frames 133/477) was missed, at 0.6 it closes.
-            loop_min_similarity: 0.6,
-            max_depth_m: 6.0,
-            loop_closure: true,
-            icp_refine: false,
-        }
-    }
-}
+use guided_match::KeypointGrid;
+use map_points::MapPoints;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -113,8 +86,11 @@ struct Keyframe {
     stamp_ns: u64,
     pose: Isometry3<f64>,
     features: Features,
+    undistorted: Vec<Point2<f64>>,
     /// 3D point (keyframe camera frame) per keypoint, where depth is valid.
     points: Vec<Option<Point3<f64>>>,
+    /// The map point each keypoint sees.
+    point_ids: Vec<Option<usize>>,
     surface: Surface,
     thumbnail: Vec<f32>,
     /// PnP inliers of the first frame tracked against it.
@@ -140,11 +116,17 @@ pub struct Tracker {
     /// The stream's camera and its undistortion grid, from the first frame.
     camera: Option<(Camera, Arc<UndistortGrid>)>,
     keyframes: Vec<Keyframe>,
+    map: MapPoints,
     /// Keyframes for the loop-closing thread, taken by [`Tracker::take_loop_jobs`].
-    loop_jobs: Vec<LoopJob>,
+    loop_jobs: Vec<LoopInput>,
+    /// A keyframe was made since the last [`Tracker::take_ba_job`].
+    ba_wanted: bool,
     reference: usize,
     /// The last tracked frame relative to the reference keyframe.
     last_relative: Isometry3<f64>,
+    /// The camera's motion over the last frame (previous camera from current),
+    /// `None` after a lost frame.
+    velocity: Option<Isometry3<f64>>,
     frames: Vec<FrameRecord>,
     lost: Vec<LostFrame>,
     loops: usize,
@@ -156,9 +138,29 @@ const MIN_KEYFRAME_FEATURES: usize = 50;
 /// What one frame brings to the tracker.
 struct FrameData {
     features: Features,
+    undistorted: Vec<Point2<f64>>,
+    grid: KeypointGrid,
     points: Vec<Option<Point3<f64>>>,
     surface: Surface,
     thumbnail: Vec<f32>,
+}
+
+/// A frame's pose and the map points its keypoints matched (inliers only).
+struct Located {
+    world_from_camera: Isometry3<f64>,
+    /// `(point id, keypoint)`.
+    matches: Vec<(usize, usize)>,
+}
+
+/// The pose with its rotation's quaternion scaled back to unit length. A
+/// pose that goes world → keyframe-relative → world at every frame squares
+/// the rounding error of its quaternion's norm each time round: without
+/// this, 7-Scenes' rotations collapsed to zero after ~40 keyframes.
+fn renormalized(p: Isometry3<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        p.translation,
+        nalgebra::UnitQuaternion::new_normalize(*p.rotation.quaternion()),
+    )
 }
 
 impl Tracker {
@@ -171,9 +173,12 @@ impl Tracker {
             cfg,
             camera: None,
             keyframes: Vec::new(),
+            map: MapPoints::default(),
             loop_jobs: Vec::new(),
+            ba_wanted: false,
             reference: 0,
             last_relative: Isometry3::identity(),
+            velocity: None,
             frames: Vec::new(),
             lost: Vec::new(),
             loops: 0,
@@ -186,6 +191,10 @@ impl Tracker {
 
     pub fn keyframe_count(&self) -> usize {
         self.keyframes.len()
+    }
+
+    pub fn map_point_count(&self) -> usize {
+        self.map.len()
     }
 
     pub fn loops_closed(&self) -> usize {
@@ -215,6 +224,7 @@ impl Tracker {
     }
 
     fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
+        self.velocity = None;
         self.lost.push(LostFrame {
             stamp_ns,
             why: why.clone(),
@@ -275,7 +285,7 @@ impl Tracker {
             let n = data.features.len();
             return self.lose(stamp, format!("too few features to start ({n})"), started);
         }
-        self.add_keyframe(stamp, Isometry3::identity(), data, None);
+        self.add_keyframe(stamp, Isometry3::identity(), data, &[], None);
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
             keyframe: 0,
@@ -301,44 +311,35 @@ impl Tracker {
         data: FrameData,
         started: Instant,
     ) -> TrackOutput {
-        let tracked = self.estimate(camera, self.reference, &data, Some(self.last_relative));
-        let (reference, relative, inliers, state) = match tracked {
-            Some((rel, inl, depth_only)) => {
-                let state = if depth_only {
-                    TrackState::TrackedDepthOnly
-                } else {
-                    TrackState::Tracked
-                };
-                (self.reference, rel, inl, state)
-            }
-            None => match self.relocalize(camera, &data) {
-                Some((kf, rel, inl)) => (kf, rel, inl, TrackState::Relocalized),
-                None => {
-                    let n = data.features.len();
-                    let why = format!("tracking lost ({n} features; no keyframe verifies)");
-                    return self.lose(stamp, why, started);
-                }
-            },
+        let last_world = self.keyframes[self.reference].pose * self.last_relative;
+        let Some((located, inliers, state)) = self.locate(camera, &data, last_world) else {
+            let n = data.features.len();
+            let why = format!("tracking lost ({n} features; no keyframe verifies)");
+            return self.lose(stamp, why, started);
         };
+        let world = renormalized(located.world_from_camera);
+        self.velocity = (state != TrackState::Relocalized).then(|| last_world.inverse() * world);
+        let reference = self.reference_for(&located.matches);
         self.reference = reference;
+        let relative = renormalized(self.keyframes[reference].pose.inverse() * world);
         if state == TrackState::Tracked && self.keyframes[reference].reference_inliers == 0 {
             self.keyframes[reference].reference_inliers = inliers;
         }
-        let (record_kf, record_rel, keyframe, state, loop_closed) = if self
+        let (record_kf, record_rel, keyframe, state) = if self
             .needs_keyframe(relative, inliers, state)
             && data.features.len() >= MIN_KEYFRAME_FEATURES
         {
-            let id = self.insert_keyframe(stamp, reference, relative, data);
+            let id = self.insert_keyframe(stamp, reference, relative, data, &located.matches);
             let state = if state == TrackState::Tracked {
                 TrackState::NewKeyframe
             } else {
                 state
             };
-            // Loop closing sees the keyframe through take_loop_jobs.
-            (id, Isometry3::identity(), Some(id), state, false)
+            // Loop closing and local BA see the keyframe through take_loop_jobs / take_ba_job.
+            (id, Isometry3::identity(), Some(id), state)
         } else {
             self.last_relative = relative;
-            (reference, relative, None, state, false)
+            (reference, relative, None, state)
         };
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
@@ -360,9 +361,24 @@ impl Tracker {
             inliers,
             keyframe,
             anchor: Some((record_kf, record_rel)),
-            loop_closed,
+            loop_closed: false,
             ms: started.elapsed().as_secs_f64() * 1e3,
         }
+    }
+
+    /// The keyframe that sees most of the frame's matched points (ORB-SLAM's
+    /// reference keyframe), the current one when nothing matched.
+    fn reference_for(&self, matches: &[(usize, usize)]) -> usize {
+        let mut votes = std::collections::HashMap::<usize, usize>::new();
+        for &(id, _) in matches {
+            for &(kf, _) in &self.map.points[id].observations {
+                *votes.entry(kf).or_default() += 1;
+            }
+        }
+        votes
+            .into_iter()
+            .max_by(|a, b| a.1.cmp(&b.1).then(a.0.cmp(&b.0)))
+            .map_or(self.reference, |(kf, _)| kf)
     }
 
     /// The view has moved on from the reference keyframe, or is about to lose it.
@@ -374,27 +390,6 @@ impl Tracker {
             && (inliers as f64)
                 < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
         moved || weak
-    }
-
-    /// A new keyframe at the frame, with its odometry edge; it becomes the reference.
-    fn insert_keyframe(
-        &mut self,
-        stamp: u64,
-        reference: usize,
-        relative: Isometry3<f64>,
-        data: FrameData,
-    ) -> usize {
-        let pose = self.keyframes[reference].pose * relative;
-        let odometry = Edge {
-            from: reference,
-            to: self.keyframes.len(),
-            relative,
-            is_loop: false,
-        };
-        let id = self.add_keyframe(stamp, pose, data, Some(odometry));
-        self.reference = id;
-        self.last_relative = Isometry3::identity();
-        id
     }
 
     fn frame_data(
@@ -418,7 +413,15 @@ impl Tracker {
                     .filter(|p| p.z < self.cfg.max_depth_m)
             })
             .collect();
+        let pinhole = Pinhole::of(camera);
+        let undistorted: Vec<Point2<f64>> = features
+            .keypoints
+            .iter()
+            .map(|k| pinhole.undistort(camera, k))
+            .collect();
         Ok(FrameData {
+            grid: KeypointGrid::new(&undistorted, frame.width(), frame.height()),
+            undistorted,
             features,
             points,
             surface: Surface::from_depth(camera, grid, &frame.depth, self.cfg.max_depth_m),
@@ -426,151 +429,21 @@ impl Tracker {
         })
     }
 
-    fn add_keyframe(
-        &mut self,
-        stamp_ns: u64,
-        pose: Isometry3<f64>,
-        data: FrameData,
-        odometry: Option<Edge>,
-    ) -> usize {
-        let id = self.keyframes.len();
-        if self.cfg.loop_closure {
-            if let (Some((camera, _)), Ok(descriptors)) =
-                (&self.camera, data.features.descriptors.try_clone())
-            {
-                self.loop_jobs.push(LoopJob {
-                    id,
-                    camera: camera.clone(),
-                    features: Features {
-                        keypoints: data.features.keypoints.clone(),
-                        descriptors,
-                    },
-                    points: data.points.clone(),
-                    surface: data.surface.clone(),
-                    thumbnail: data.thumbnail.clone(),
-                    odometry,
-                });
-            }
-        }
-        self.keyframes.push(Keyframe {
-            stamp_ns,
-            pose,
-            features: data.features,
-            points: data.points,
-            surface: data.surface,
-            thumbnail: data.thumbnail,
-            reference_inliers: 0,
-        });
-        id
-    }
-
-    /// New keyframes since the last call, for the loop-closing thread.
-    pub fn take_loop_jobs(&mut self) -> Vec<LoopJob> {
+    /// New keyframes (and refined poses) since the last call, for the loop-closing thread.
+    pub fn take_loop_jobs(&mut self) -> Vec<LoopInput> {
         std::mem::take(&mut self.loop_jobs)
     }
 
-    /// Takes the loop closer's optimized keyframe poses; keyframes made since
-    /// it started move with the last one it optimized.
-    pub fn apply_loop(&mut self, result: LoopResult) {
-        let n = result.corrected.len().min(self.keyframes.len());
-        if n == 0 {
-            return;
-        }
-        let old_last = self.keyframes[n - 1].pose;
-        for (k, p) in self.keyframes.iter_mut().zip(&result.corrected) {
-            k.pose = *p;
-        }
-        let shift = self.keyframes[n - 1].pose * old_last.inverse();
-        for k in &mut self.keyframes[n..] {
-            k.pose = shift * k.pose;
-        }
-        self.loops += 1;
-        tracing::info!(
-            keyframe = result.to,
-            with = result.from,
-            "loop closed: keyframe poses updated"
-        );
+    /// Whether a keyframe was made that local BA has not seen.
+    pub fn wants_ba(&self) -> bool {
+        self.ba_wanted
     }
 
-    /// The frame's pose relative to keyframe `kf`: PnP on ORB matches refined
-    /// by ICP, or ICP alone from `guess` when colour gives too little.
-    /// Returns `(relative, inliers, depth_only)`.
-    fn estimate(
-        &self,
-        camera: &Camera,
-        kf: usize,
-        data: &FrameData,
-        guess: Option<Isometry3<f64>>,
-    ) -> Option<(Isometry3<f64>, usize, bool)> {
-        let key = &self.keyframes[kf];
-        // A camera on a robot does not jump: a PnP pose far from the
-        // keyframe is a wrong model that RANSAC happened to support.
-        let plausible = |p: &Isometry3<f64>| {
-            p.translation.vector.norm() < 0.5 && p.rotation.angle().to_degrees() < 45.0
-        };
-        let pnp = self
-            .pnp_against(camera, key, data)
-            .filter(|(p, _)| plausible(p));
-        match pnp {
-            Some((cur_from_ref, inliers)) if inliers >= self.cfg.min_inliers => {
-                let initial = cur_from_ref.inverse();
-                let refined = icp::align(camera, &key.surface, &data.surface, initial, 8)
-                    .filter(|_| self.cfg.icp_refine)
-                    .filter(|r| {
-                        let d = r.pose.inverse() * initial;
-                        r.rmse_m < 0.03
-                            && d.translation.vector.norm() < 0.05
-                            && d.rotation.angle().to_degrees() < 5.0
-                    })
-                    .map_or(initial, |r| r.pose);
-                Some((refined, inliers, false))
-            }
-            _ => {
-                let start = guess?;
-                let r = icp::align(camera, &key.surface, &data.surface, start, 15)?;
-                let enough =
-                    r.inliers * 3 >= data.surface.points.iter().filter(|p| p.is_some()).count();
-                (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers, true))
-            }
-        }
+    /// The local BA window of the newest keyframe, as the map is now, for the
+    /// local mapping thread; `None` when no keyframe was made since the last call.
+    pub fn take_ba_job(&mut self) -> Option<BaJob> {
+        std::mem::take(&mut self.ba_wanted)
+            .then(|| self.ba_window())
+            .flatten()
     }
-
-    fn pnp_against(
-        &self,
-        camera: &Camera,
-        key: &Keyframe,
-        data: &FrameData,
-    ) -> Option<(Isometry3<f64>, usize)> {
-        pnp_verify(
-            &self.matcher,
-            camera,
-            &key.features,
-            &key.points,
-            &data.features,
-        )
-    }
-}
-
-/// PnP of a frame's keypoints against a keyframe's 3D points:
-/// `(current from keyframe, inliers)`.
-fn pnp_verify(
-    matcher: &Matcher,
-    camera: &Camera,
-    key_features: &Features,
-    key_points: &[Option<Point3<f64>>],
-    features: &Features,
-) -> Option<(Isometry3<f64>, usize)> {
-    let matches = matcher.match_ratio(features, key_features, 0.8).ok()?;
-    let mut object = Vec::with_capacity(matches.len());
-    let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
-    for (q, t) in matches {
-        if let Some(p) = key_points.get(t).copied().flatten() {
-            object.push(p);
-            image.push(features.keypoints[q]);
-        }
-    }
-    // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
-    // motion as PnP prior, 5.2 cm without.
-    let r = pnp_ransac(camera, &object, &image).ok()??;
-    Some((r.cur_from_ref, r.inliers))
 }

@@ -1,0 +1,76 @@
+//! The tracker's settings, with the defaults measured on the dumps the README's
+//! localization table names.
+
+#[derive(Debug, Clone)]
+pub struct TrackerConfig {
+    pub orb_features: i32,
+    /// PnP inliers needed to accept a pose.
+    pub min_inliers: usize,
+    /// New keyframe when inliers fall below this share of the keyframe's.
+    pub keyframe_inlier_ratio: f64,
+    pub keyframe_max_translation_m: f64,
+    pub keyframe_max_rotation_deg: f64,
+    /// Loop candidates must be at least this many keyframes older.
+    pub loop_min_gap: usize,
+    pub loop_min_inliers: usize,
+    /// PnP inliers over descriptor matches a loop candidate needs.
+    pub loop_min_inlier_ratio: f64,
+    pub loop_min_similarity: f32,
+    /// A loop must be seen again by one of the next keyframes, near the same
+    /// old keyframe, before it is accepted...
+    pub loop_consistency: bool,
+    /// ...unless its PnP has this many inliers (a revisit at the end of a
+    /// recording has no next keyframes to confirm it).
+    pub loop_confident_inliers: usize,
+    /// Largest loop correction accepted, as a share of the path travelled
+    /// between the two keyframes (plus `loop_max_correction_m`).
+    pub loop_max_correction_ratio: f64,
+    pub loop_max_correction_m: f64,
+    pub loop_max_correction_deg: f64,
+    /// Window half-size for matching by projection with the motion model, pixels.
+    pub search_radius_px: f64,
+    /// Local bundle adjustment after each keyframe (on its own thread). Off
+    /// by default: measured on fr1/rpy and 7-Scenes it made ATE worse
+    /// (README, localization table).
+    pub local_ba: bool,
+    /// Track against the local map first (motion model, matching by
+    /// projection), PnP against the reference keyframe as the fallback
+    /// (ORB-SLAM's order). Off: the other way round, for comparison.
+    pub local_map_first: bool,
+    pub max_depth_m: f64,
+    pub loop_closure: bool,
+    /// Also refine PnP poses by ICP on the depth images. Off by default:
+    /// on fr1/rpy's fast rotations (up to 4 deg per frame, motion-blurred
+    /// depth) it made ATE worse (4.3 cm against 2.6 cm). ICP alone still
+    /// tracks the frames where colour gives too few matches.
+    pub icp_refine: bool,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            orb_features: 1000,
+            min_inliers: 25,
+            keyframe_inlier_ratio: 0.5,
+            keyframe_max_translation_m: 0.10,
+            keyframe_max_rotation_deg: 10.0,
+            loop_min_gap: 15,
+            loop_min_inliers: 60,
+            loop_min_inlier_ratio: 0.4,
+            // Set on 7-Scenes redkitchen (never on the TUM test excerpt): at
+            // 0.85 its one revisit (frames 133/477) was missed, at 0.6 it closes.
+            loop_min_similarity: 0.6,
+            loop_consistency: true,
+            loop_confident_inliers: 100,
+            loop_max_correction_ratio: 0.5,
+            loop_max_correction_m: 0.1,
+            loop_max_correction_deg: 15.0,
+            search_radius_px: 15.0,
+            local_ba: false,
+            local_map_first: true,
+            max_depth_m: 6.0,
+            loop_closure: true,
+            icp_refine: false,
+        }
+    }
+}

@@ -1,0 +1,221 @@
+//! Where the frame is: PnP against the reference keyframe first; when its
+//! descriptor matches fail (fast rotation, blur), the motion model's
+//! prediction and the local map matched by projection; depth alone (ICP)
+//! when colour fails; relocalization when everything fails.
+
+use nalgebra::{Isometry3, Point2, Point3};
+
+use super::guided_match::{match_by_projection, FrameKeypoints};
+use super::{FrameData, Keyframe, Located, TrackState, Tracker};
+use crate::localize::camera::{Camera, Pinhole};
+use crate::localize::features::{pnp_ransac, Features, Matcher};
+use crate::localize::icp;
+
+/// How far the pose found in the local map may be from the motion model's
+/// prediction `(m, deg)`: beyond it, a wrong basin RANSAC happened to support.
+const MOTION_MODEL_JUMP: (f64, f64) = (0.10, 10.0);
+
+impl Tracker {
+    /// The frame's pose, its map-point matches, inliers and how it was found.
+    pub(super) fn locate(
+        &self,
+        camera: &Camera,
+        data: &FrameData,
+        last_world: Isometry3<f64>,
+    ) -> Option<(Located, usize, TrackState)> {
+        let radius = self.cfg.search_radius_px;
+        // Without a velocity (just started or relocalized) the window is wider.
+        let (predicted, window) = match self.velocity {
+            Some(v) => (last_world * v, radius),
+            None => (last_world, 2.0 * radius),
+        };
+        let pose_only = |world_from_camera| Located {
+            world_from_camera,
+            matches: Vec::new(),
+        };
+        let by_local_map = || {
+            self.track_local_map(camera, data, predicted, window)
+                .map(|l| {
+                    let n = l.matches.len();
+                    (l, n, TrackState::Tracked)
+                })
+        };
+        if self.cfg.local_map_first {
+            if let Some(t) = by_local_map() {
+                return Some(t);
+            }
+        }
+        let reference = &self.keyframes[self.reference];
+        if let Some((relative, inliers)) = self.pnp_pose(camera, reference, data) {
+            let world = reference.pose * relative;
+            return Some((pose_only(world), inliers, TrackState::Tracked));
+        }
+        if !self.cfg.local_map_first {
+            if let Some(t) = by_local_map() {
+                tracing::trace!(
+                    inliers = t.1,
+                    "keyframe PnP failed: tracked in the local map"
+                );
+                return Some(t);
+            }
+        }
+        if let Some((relative, inliers)) = self.depth_only(camera, reference, data) {
+            let world = reference.pose * relative;
+            return Some((pose_only(world), inliers, TrackState::TrackedDepthOnly));
+        }
+        let (kf, relative, inliers) = self.relocalize(camera, data)?;
+        let world = self.keyframes[kf].pose * relative;
+        Some((pose_only(world), inliers, TrackState::Relocalized))
+    }
+
+    /// Matches the local map's points by projection around `predicted`, then
+    /// PnP RANSAC on those matches: a window lets wrong matches through, and
+    /// RANSAC keeps the consensus.
+    fn track_local_map(
+        &self,
+        camera: &Camera,
+        data: &FrameData,
+        predicted: Isometry3<f64>,
+        radius: f64,
+    ) -> Option<Located> {
+        let cam = Pinhole::of(camera);
+        let refs: Vec<&[Option<usize>]> = self
+            .keyframes
+            .iter()
+            .map(|k| k.point_ids.as_slice())
+            .collect();
+        let local = self.map.local_keyframes(&refs, self.reference);
+        let ids = self.map.seen_by(&refs, &local);
+        let frame = FrameKeypoints {
+            undistorted: &data.undistorted,
+            bits: &data.features.bits,
+            levels: &data.features.levels,
+            grid: &data.grid,
+            width: camera.width,
+            height: camera.height,
+        };
+        let found = match_by_projection(
+            &cam,
+            &predicted.inverse(),
+            &self.map.points,
+            &ids,
+            &frame,
+            radius,
+        );
+        tracing::trace!(
+            points = ids.len(),
+            radius,
+            matches = found.len(),
+            "matched by projection"
+        );
+        if found.len() < self.cfg.min_inliers {
+            return None;
+        }
+        let object: Vec<Point3<f64>> = found
+            .iter()
+            .map(|&(id, _)| self.map.points[id].position)
+            .collect();
+        let image: Vec<Point2<f64>> = found
+            .iter()
+            .map(|&(_, k)| data.features.keypoints[k])
+            .collect();
+        let ransac = pnp_ransac(camera, &object, &image).ok()??;
+        let matches: Vec<(usize, usize)> =
+            ransac.inlier_indices.iter().map(|&i| found[i]).collect();
+        let world = ransac.cur_from_ref.inverse();
+        let jump = predicted.inverse() * world;
+        let plausible = jump.translation.vector.norm() < MOTION_MODEL_JUMP.0
+            && jump.rotation.angle().to_degrees() < MOTION_MODEL_JUMP.1;
+        tracing::trace!(
+            inliers = matches.len(),
+            jump_m = jump.translation.vector.norm(),
+            jump_deg = jump.rotation.angle().to_degrees(),
+            "local map"
+        );
+        (plausible && matches.len() >= self.cfg.min_inliers).then_some(Located {
+            world_from_camera: world,
+            matches,
+        })
+    }
+
+    /// PnP on ORB matches against keyframe `key`, optionally refined by ICP:
+    /// `(keyframe from camera, inliers)`.
+    fn pnp_pose(
+        &self,
+        camera: &Camera,
+        key: &Keyframe,
+        data: &FrameData,
+    ) -> Option<(Isometry3<f64>, usize)> {
+        // A camera on a robot does not jump: a PnP pose far from the
+        // keyframe is a wrong model that RANSAC happened to support.
+        let plausible = |p: &Isometry3<f64>| {
+            p.translation.vector.norm() < 0.5 && p.rotation.angle().to_degrees() < 45.0
+        };
+        let (cur_from_ref, inliers) = self
+            .pnp_against(camera, key, data)
+            .filter(|(p, inliers)| plausible(p) && *inliers >= self.cfg.min_inliers)?;
+        let initial = cur_from_ref.inverse();
+        let refined = icp::align(camera, &key.surface, &data.surface, initial, 8)
+            .filter(|_| self.cfg.icp_refine)
+            .filter(|r| {
+                let d = r.pose.inverse() * initial;
+                r.rmse_m < 0.03
+                    && d.translation.vector.norm() < 0.05
+                    && d.rotation.angle().to_degrees() < 5.0
+            })
+            .map_or(initial, |r| r.pose);
+        Some((refined, inliers))
+    }
+
+    /// ICP alone from the last motion, when colour gives too little.
+    fn depth_only(
+        &self,
+        camera: &Camera,
+        key: &Keyframe,
+        data: &FrameData,
+    ) -> Option<(Isometry3<f64>, usize)> {
+        let r = icp::align(camera, &key.surface, &data.surface, self.last_relative, 15)?;
+        let enough = r.inliers * 3 >= data.surface.points.iter().filter(|p| p.is_some()).count();
+        (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers))
+    }
+
+    pub(super) fn pnp_against(
+        &self,
+        camera: &Camera,
+        key: &Keyframe,
+        data: &FrameData,
+    ) -> Option<(Isometry3<f64>, usize)> {
+        pnp_verify(
+            &self.matcher,
+            camera,
+            &key.features,
+            &key.points,
+            &data.features,
+        )
+        .map(|(pose, inliers, _)| (pose, inliers))
+    }
+}
+
+/// PnP of a frame's keypoints against a keyframe's 3D points:
+/// `(current from keyframe, inliers, descriptor matches with a 3D point)`.
+pub(super) fn pnp_verify(
+    matcher: &Matcher,
+    camera: &Camera,
+    key_features: &Features,
+    key_points: &[Option<Point3<f64>>],
+    features: &Features,
+) -> Option<(Isometry3<f64>, usize, usize)> {
+    let matches = matcher.match_ratio(features, key_features, 0.8).ok()?;
+    let mut object = Vec::with_capacity(matches.len());
+    let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
+    for (q, t) in matches {
+        if let Some(p) = key_points.get(t).copied().flatten() {
+            object.push(p);
+            image.push(features.keypoints[q]);
+        }
+    }
+    // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
+    // motion as PnP prior, 5.2 cm without.
+    let r = pnp_ransac(camera, &object, &image).ok()??;
+    Some((r.cur_from_ref, r.inliers, object.len()))
+}
