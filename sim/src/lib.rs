@@ -34,6 +34,7 @@ pub mod render;
 pub mod room;
 pub mod scene;
 pub mod sequence;
+pub mod shake;
 pub mod texture;
 pub mod writer;
 

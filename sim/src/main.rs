@@ -34,6 +34,10 @@ struct Common {
     height: u32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Hand-held shake on top of the path: roll, pitch and yaw oscillations peaking
+    /// at this rate about each camera axis, rad/s (TUM fr1/rpy turns at up to ~1).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_shake)]
+    shake_rad_s: f64,
     /// Write into a non-empty output directory.
     #[arg(long)]
     force: bool,
@@ -112,6 +116,16 @@ fn config(c: &Common) -> SequenceConfig {
         height: c.height,
         frames: c.frames,
         seed: c.seed,
+        shake_mrad_s: (c.shake_rad_s * 1e3).round() as u32,
+    }
+}
+
+fn parse_shake(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if (0.0..=10.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} rad/s is outside 0..=10"))
     }
 }
 

@@ -15,6 +15,7 @@ use crate::hash;
 use crate::labels::{ClassCounts, LabelImage};
 use crate::render::render;
 use crate::scene::Scene;
+use crate::shake::Shake;
 use crate::writer::{SimDumpWriter, SimFrame};
 use crate::{SimError, SimResult};
 
@@ -34,6 +35,9 @@ pub struct SequenceConfig {
     pub height: u32,
     pub frames: u64,
     pub seed: u64,
+    /// Hand-held shake on top of the path: peak rate about each camera axis,
+    /// milliradians per second (0: none).
+    pub shake_mrad_s: u32,
 }
 
 /// A scene and camera ready to render any frame of its sequence.
@@ -42,6 +46,7 @@ pub struct Simulator {
     pub scene: Scene,
     pub camera: Camera,
     pub depth_model: KinectModel,
+    pub shake: Shake,
 }
 
 impl Simulator {
@@ -55,6 +60,7 @@ impl Simulator {
             scene: Scene::generate(seed)?,
             camera: Camera::kinect(width, height),
             depth_model: KinectModel::default(),
+            shake: Shake::new(0.0, seed),
         })
     }
 
@@ -67,7 +73,7 @@ impl Simulator {
     /// The view at `t_s` seconds along the path, stamped `stamp_ns`.
     pub fn frame_at(&self, stamp_ns: u64, t_s: f64) -> (SimFrame, FrameTimes) {
         let start = Instant::now();
-        let pose = self.scene.path.world_from_camera(t_s);
+        let pose = self.scene.path.world_from_camera(t_s) * self.shake.rotation(t_s);
         let key = hash::hash(&[self.scene.seed, stamp_ns]);
         let g = render(&self.scene, &self.camera, &pose, key);
         let rendered = Instant::now();
@@ -147,7 +153,8 @@ pub fn generate_sequence(
     mut progress: impl FnMut(u64),
 ) -> SimResult<SequenceSummary> {
     let start = Instant::now();
-    let sim = Simulator::new(cfg.width, cfg.height, cfg.seed)?;
+    let mut sim = Simulator::new(cfg.width, cfg.height, cfg.seed)?;
+    sim.shake = Shake::new(f64::from(cfg.shake_mrad_s) * 1e-3, cfg.seed);
     let source = format!("semlink-sim seed {} {}x{}", cfg.seed, cfg.width, cfg.height);
     let mut writer = SimDumpWriter::create(dir, &sim.camera.intrinsics(), force, &source)?;
     writer.write_objects(&sim.scene.objects)?;

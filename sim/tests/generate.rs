@@ -14,6 +14,7 @@ use semlink_sim::prelude::*;
 
 fn tiny(seed: u64, w: u32, h: u32, frames: u64) -> SequenceConfig {
     SequenceConfig {
+        shake_mrad_s: 0,
         width: w,
         height: h,
         frames,

@@ -23,6 +23,11 @@ impl Tracker {
         data: &FrameData,
         last_world: Isometry3<f64>,
     ) -> Option<(Located, usize, TrackState)> {
+        if self.was_lost {
+            // Tracking from where the camera was before it got lost accepted
+            // poses half a metre off on the shaken sim sequences.
+            return self.relocalized(camera, data);
+        }
         let radius = self.cfg.search_radius_px;
         // Without a velocity (just started or relocalized) the window is wider.
         let (predicted, window) = match self.velocity {
@@ -63,9 +68,20 @@ impl Tracker {
             let world = reference.pose * relative;
             return Some((pose_only(world), inliers, TrackState::TrackedDepthOnly));
         }
+        self.relocalized(camera, data)
+    }
+
+    fn relocalized(
+        &self,
+        camera: &Camera,
+        data: &FrameData,
+    ) -> Option<(Located, usize, TrackState)> {
         let (kf, relative, inliers) = self.relocalize(camera, data)?;
-        let world = self.keyframes[kf].pose * relative;
-        Some((pose_only(world), inliers, TrackState::Relocalized))
+        let located = Located {
+            world_from_camera: self.keyframes[kf].pose * relative,
+            matches: Vec::new(),
+        };
+        Some((located, inliers, TrackState::Relocalized))
     }
 
     /// Matches the local map's points by projection around `predicted`, then

@@ -127,6 +127,9 @@ pub struct Tracker {
     /// The camera's motion over the last frame (previous camera from current),
     /// `None` after a lost frame.
     velocity: Option<Isometry3<f64>>,
+    /// The last frame was lost: the camera may be anywhere now, so only
+    /// relocalization (against every keyframe) may place the next one.
+    was_lost: bool,
     frames: Vec<FrameRecord>,
     lost: Vec<LostFrame>,
     loops: usize,
@@ -179,6 +182,7 @@ impl Tracker {
             reference: 0,
             last_relative: Isometry3::identity(),
             velocity: None,
+            was_lost: false,
             frames: Vec::new(),
             lost: Vec::new(),
             loops: 0,
@@ -225,6 +229,7 @@ impl Tracker {
 
     fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
         self.velocity = None;
+        self.was_lost = !self.keyframes.is_empty();
         self.lost.push(LostFrame {
             stamp_ns,
             why: why.clone(),
@@ -319,6 +324,7 @@ impl Tracker {
         };
         let world = renormalized(located.world_from_camera);
         self.velocity = (state != TrackState::Relocalized).then(|| last_world.inverse() * world);
+        self.was_lost = false;
         let reference = self.reference_for(&located.matches);
         self.reference = reference;
         let relative = renormalized(self.keyframes[reference].pose.inverse() * world);
