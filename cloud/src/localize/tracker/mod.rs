@@ -229,7 +229,6 @@ impl Tracker {
 
     fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
         self.velocity = None;
-        self.was_lost = !self.keyframes.is_empty();
         self.lost.push(LostFrame {
             stamp_ns,
             why: why.clone(),
@@ -320,6 +319,9 @@ impl Tracker {
         let Some((located, inliers, state)) = self.locate(camera, &data, last_world) else {
             let n = data.features.len();
             let why = format!("tracking lost ({n} features; no keyframe verifies)");
+            // A frame refused for its input (no depth) says nothing of where
+            // the camera went; one that no keyframe verifies does.
+            self.was_lost = true;
             return self.lose(stamp, why, started);
         };
         let world = renormalized(located.world_from_camera);
