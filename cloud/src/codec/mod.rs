@@ -4,6 +4,7 @@
 //! (`semlink-cloud eval`, [`eval_cmd`]).
 
 pub mod eval_cmd;
+mod eval_report;
 pub mod export;
 pub mod export_cmd;
 pub mod learned;
