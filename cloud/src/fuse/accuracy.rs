@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Point3};
 use serde::Serialize;
 
 use crate::localize::camera::Camera;
-use crate::localize::icp::{UndistortGrid, STEP};
+use crate::localize::camera::{UndistortGrid, STEP};
 use crate::map::{KeyCoder, VoxelKey};
 
 /// Class votes per voxel from labelled ground truth.

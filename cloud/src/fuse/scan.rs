@@ -8,7 +8,7 @@ use semlink_nn::segment::LabelMap;
 use semlink_rgbd::DepthImage;
 
 use crate::localize::camera::Camera;
-use crate::localize::icp::{UndistortGrid, STEP};
+use crate::localize::camera::{UndistortGrid, STEP};
 use crate::map::LabelledScan;
 
 /// Points in the camera frame with quantized class probabilities (1/255 steps), the form

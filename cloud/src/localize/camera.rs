@@ -1,5 +1,6 @@
 //! The pinhole camera with Brown–Conrady distortion (OpenCV's k1 k2 p1 p2 k3
-//! order, as in the frame header), and depth back-projection.
+//! order, as in the frame header), depth back-projection, the undistortion
+//! grid depth images are sampled on, and the undistorted pinhole tracking projects with.
 
 use nalgebra::{Point2, Point3};
 use semlink_proto::Intrinsics;
@@ -89,6 +90,40 @@ impl Camera {
         let z = f64::from(raw_depth) / self.depth_scale;
         let (x, y) = self.undistort_normalized(u, v);
         Some(Point3::new(x * z, y * z, z))
+    }
+}
+
+/// Sampling step on the depth image (every STEP-th pixel in x and y) for ICP
+/// surfaces and map scans.
+pub const STEP: u32 = 4;
+
+/// Undistorted normalized coordinates of every STEP-grid pixel, computed once
+/// per camera (the iterative undistortion is the costly part of a surface).
+pub struct UndistortGrid {
+    cols: u32,
+    rows: u32,
+    rays: Vec<(f64, f64)>,
+}
+
+impl UndistortGrid {
+    pub fn new(cam: &Camera) -> Self {
+        let cols = cam.width / STEP;
+        let rows = cam.height / STEP;
+        let rays = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (c, r)))
+            .map(|(c, r)| cam.undistort_normalized(f64::from(c * STEP), f64::from(r * STEP)))
+            .collect();
+        Self { cols, rows, rays }
+    }
+
+    /// Grid columns and rows (pixels `c * STEP`, `r * STEP`).
+    pub fn size(&self) -> (u32, u32) {
+        (self.cols, self.rows)
+    }
+
+    /// Undistorted normalized coordinates of grid cell (c, r).
+    pub fn ray(&self, c: u32, r: u32) -> (f64, f64) {
+        self.rays[(r * self.cols + c) as usize]
     }
 }
 

@@ -7,40 +7,7 @@
 use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use semlink_rgbd::DepthImage;
 
-use super::camera::Camera;
-
-/// Sampling step on the depth image (every STEP-th pixel in x and y).
-pub const STEP: u32 = 4;
-
-/// Undistorted normalized coordinates of every STEP-grid pixel, computed once
-/// per camera (the iterative undistortion is the costly part of a surface).
-pub struct UndistortGrid {
-    cols: u32,
-    rows: u32,
-    rays: Vec<(f64, f64)>,
-}
-
-impl UndistortGrid {
-    pub fn new(cam: &Camera) -> Self {
-        let cols = cam.width / STEP;
-        let rows = cam.height / STEP;
-        let rays = (0..rows)
-            .flat_map(|r| (0..cols).map(move |c| (c, r)))
-            .map(|(c, r)| cam.undistort_normalized(f64::from(c * STEP), f64::from(r * STEP)))
-            .collect();
-        Self { cols, rows, rays }
-    }
-
-    /// Grid columns and rows (pixels `c * STEP`, `r * STEP`).
-    pub fn size(&self) -> (u32, u32) {
-        (self.cols, self.rows)
-    }
-
-    /// Undistorted normalized coordinates of grid cell (c, r).
-    pub fn ray(&self, c: u32, r: u32) -> (f64, f64) {
-        self.rays[(r * self.cols + c) as usize]
-    }
-}
+use super::camera::{Camera, UndistortGrid, STEP};
 
 /// An organised vertex + normal map of one depth image, on the STEP grid.
 #[derive(Clone)]
@@ -58,14 +25,15 @@ impl Surface {
         depth: &DepthImage,
         max_depth_m: f64,
     ) -> Self {
-        let cols = grid.cols.min(depth.width() / STEP);
-        let rows = grid.rows.min(depth.height() / STEP);
+        let (grid_cols, grid_rows) = grid.size();
+        let cols = grid_cols.min(depth.width() / STEP);
+        let rows = grid_rows.min(depth.height() / STEP);
         let mut points = Vec::with_capacity((cols * rows) as usize);
         for r in 0..rows {
             for c in 0..cols {
                 let raw = depth.get_pixel(c * STEP, r * STEP).0[0];
                 let z = f64::from(raw) / cam.depth_scale;
-                let (x, y) = grid.rays[(r * grid.cols + c) as usize];
+                let (x, y) = grid.ray(c, r);
                 points.push((raw != 0 && z < max_depth_m).then(|| Point3::new(x * z, y * z, z)));
             }
         }

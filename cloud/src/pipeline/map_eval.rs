@@ -13,7 +13,7 @@ use semlink_rgbd::tum::TumDump;
 use super::mapping::MappingResult;
 use crate::fuse::{GroundTruthVoxels, MapAccuracy};
 use crate::localize::camera::Camera;
-use crate::localize::icp::{UndistortGrid, STEP};
+use crate::localize::camera::{UndistortGrid, STEP};
 use crate::localize::trajectory::StampedPose;
 use crate::{CloudError, CloudResult};
 

@@ -18,7 +18,7 @@ use semlink_rgbd::RgbdFrame;
 use super::localize::LocalizerEvent;
 use crate::fuse::{CameraScan, FramePose, MapUpdate, Mapper};
 use crate::localize::camera::Camera;
-use crate::localize::icp::UndistortGrid;
+use crate::localize::camera::UndistortGrid;
 use crate::localize::tracker::TrackOutput;
 use crate::localize::trajectory::StampedPose;
 use crate::{CloudError, CloudResult};

@@ -42,9 +42,9 @@ pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
-use super::camera::{Camera, Pinhole};
+use super::camera::{Camera, Pinhole, UndistortGrid};
 use super::features::{CvResult, Features, Matcher, OrbExtractor};
-use super::icp::{Surface, UndistortGrid};
+use super::icp::Surface;
 use super::trajectory::StampedPose;
 use guided_match::KeypointGrid;
 use map_points::MapPoints;
