@@ -12,6 +12,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use common::grpc::up;
 use common::{bin, edge, fixture, token_file, Cloud, TOKEN};
 use semlink_proto::codewords::{bits_for, CodewordGrid};
 use semlink_proto::manifest::{hex_to_bytes, ModelManifest};
@@ -156,37 +157,18 @@ fn frame(model: &Model, sequence: u64, model_id: &str) -> pb::Frame {
     }
     let bits = bits_for(model.config("codebook_size") as usize);
     let grid = CodewordGrid::new(gw, gh, bits, vec![0; usize::from(gw) * usize::from(gh)]);
-    pb::Frame {
-        header: Some(pb::FrameHeader {
-            sequence,
-            rgb_stamp_ns: sequence * 33_000_000,
-            depth_stamp_ns: sequence * 33_000_000,
-            intrinsics: Some(pb::CameraIntrinsics::from(
-                &semlink_proto::Intrinsics::tum_freiburg1(),
-            )),
-            color_codec: pb::ColorCodec::LearnedVq as i32,
-            model_id: model_id.into(),
-            model_sha256: model.sha256(),
-            snr_db: 20.0,
-            width: 64,
-            height: 48,
-            ..Default::default()
-        }),
-        color: Some(pb::ColorPayload {
-            codec: pb::ColorCodec::LearnedVq as i32,
-            data: grid.unwrap().pack(),
-        }),
-        depth: Some(pb::DepthPayload {
-            codec: pb::DepthCodec::Raw as i32,
-            width: 64,
-            height: 48,
-            data: vec![1; 2 * 64 * 48],
-        }),
+    let mut f = common::grpc::frame(64, 48, sequence);
+    if let Some(h) = f.header.as_mut() {
+        h.color_codec = pb::ColorCodec::LearnedVq as i32;
+        h.model_id = model_id.into();
+        h.model_sha256 = model.sha256();
+        h.snr_db = 20.0;
     }
-}
-
-fn up(msg: uplink_message::Msg) -> pb::UplinkMessage {
-    pb::UplinkMessage { msg: Some(msg) }
+    f.color = Some(pb::ColorPayload {
+        codec: pb::ColorCodec::LearnedVq as i32,
+        data: grid.unwrap().pack(),
+    });
+    f
 }
 
 async fn open(

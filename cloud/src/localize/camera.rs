@@ -73,6 +73,13 @@ impl Camera {
         (x, y)
     }
 
+    /// Distorted pixel → the pixel an undistorted pinhole camera with the same
+    /// `fx fy cx cy` sees it at ([`Pinhole`]'s image).
+    pub fn undistort_pixel(&self, p: &Point2<f64>) -> Point2<f64> {
+        let (x, y) = self.undistort_normalized(p.x, p.y);
+        Point2::new(self.fx * x + self.cx, self.fy * y + self.cy)
+    }
+
     /// A point in the camera frame → its (distorted) pixel, if in front.
     pub fn project(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
         if p.z <= 1e-6 {
@@ -162,12 +169,6 @@ impl Pinhole {
     /// The virtual right-image coordinate of a pixel at `depth`.
     pub fn right(&self, u: f64, depth: f64) -> f64 {
         u - self.bf / depth
-    }
-
-    /// The undistorted pixel of a distorted one.
-    pub fn undistort(&self, camera: &Camera, p: &Point2<f64>) -> Point2<f64> {
-        let (x, y) = camera.undistort_normalized(p.x, p.y);
-        Point2::new(self.fx * x + self.cx, self.fy * y + self.cy)
     }
 }
 

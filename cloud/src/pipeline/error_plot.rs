@@ -6,9 +6,30 @@ use std::path::Path;
 
 use semlink_nn::plot::{line_plot_with_markers, Markers, Series};
 
-use super::offline::PlotEvents;
 use crate::localize::evaluate::FrameError;
+use crate::localize::tracker::{TrackOutput, TrackState};
 use crate::{CloudError, CloudResult};
+
+/// Stamps of the frames where something happened that can explain a jump.
+#[derive(Default)]
+pub struct PlotEvents {
+    pub loop_closed: Vec<u64>,
+    pub relocalized: Vec<u64>,
+    pub lost: Vec<u64>,
+}
+
+impl PlotEvents {
+    pub(super) fn note(&mut self, p: &TrackOutput) {
+        if p.loop_closed {
+            self.loop_closed.push(p.stamp_ns);
+        }
+        match p.state {
+            TrackState::Relocalized => self.relocalized.push(p.stamp_ns),
+            TrackState::Lost => self.lost.push(p.stamp_ns),
+            _ => {}
+        }
+    }
+}
 
 /// Writes the PNG at `path` and the numbers beside it (`.csv`).
 pub fn write(

@@ -7,6 +7,7 @@ use serde::Serialize;
 
 use semlink_rgbd::tum::TumDump;
 
+use super::error_plot::PlotEvents;
 use super::localize::{spawn, LocalizerEvent, LocalizerInput};
 use super::replay::{frame_bar, percentile, spawn_decoder};
 pub use super::replay::{ColourPath, FrameSelection, TrackCodec};
@@ -152,27 +153,6 @@ pub fn track_dump(
         plot,
         trajectory,
     })
-}
-
-/// Stamps of the frames where something happened that can explain a jump.
-#[derive(Default)]
-pub struct PlotEvents {
-    pub loop_closed: Vec<u64>,
-    pub relocalized: Vec<u64>,
-    pub lost: Vec<u64>,
-}
-
-impl PlotEvents {
-    fn note(&mut self, p: &crate::localize::tracker::TrackOutput) {
-        if p.loop_closed {
-            self.loop_closed.push(p.stamp_ns);
-        }
-        match p.state {
-            TrackState::Relocalized => self.relocalized.push(p.stamp_ns),
-            TrackState::Lost => self.lost.push(p.stamp_ns),
-            _ => {}
-        }
-    }
 }
 
 impl TrackReport {

@@ -7,6 +7,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use super::local_ba::{BaJob, BaObservation, BaResult, WINDOW_KEYFRAMES};
 use super::map_points::MapPoint;
 use super::{FrameData, Keyframe, LoopInput, LoopJob, LoopResult, Tracker};
+use crate::localize::camera::Pinhole;
 use crate::localize::graph::Edge;
 
 /// The most local BA may move a keyframe.
@@ -95,7 +96,7 @@ impl Tracker {
     /// seeing those points fixed.
     pub(super) fn ba_window(&self) -> Option<BaJob> {
         let (camera, _) = self.camera.as_ref()?;
-        let cam = crate::localize::camera::Pinhole::of(camera);
+        let cam = Pinhole::of(camera);
         let n = self.keyframes.len();
         if n < 3 {
             return None;

@@ -50,8 +50,6 @@ pub struct LoopCloser {
     /// A verified loop waiting for a next keyframe to confirm it:
     /// `(keyframe, old keyframe, relative)`.
     pending: Option<(usize, usize, Isometry3<f64>)>,
-    /// Loops verified but refused as implausible corrections.
-    pub refused: usize,
 }
 
 /// A confirming loop is from one of the next keyframes, to an old keyframe
@@ -68,7 +66,6 @@ impl LoopCloser {
             poses: Vec::new(),
             edges: Vec::new(),
             pending: None,
-            refused: 0,
         })
     }
 
@@ -123,7 +120,6 @@ impl LoopCloser {
         let id = self.keyframes.len() - 1;
         let (from, relative, confident) = self.detect(id)?;
         if !self.plausible(from, id, &relative) {
-            self.refused += 1;
             return None;
         }
         if self.cfg.loop_consistency && !confident {

@@ -57,14 +57,6 @@ const COVISIBLE_KEYFRAMES: usize = 8;
 const NEWEST_KEYFRAMES: usize = 3;
 
 impl MapPoints {
-    pub fn len(&self) -> usize {
-        self.points.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
-    }
-
     pub fn add(&mut self, point: MapPoint) -> usize {
         self.points.push(point);
         self.points.len() - 1
@@ -91,8 +83,7 @@ impl MapPoints {
         v
     }
 
-    /// The local keyframes of `reference` among `keyframe_count`, given each
-    /// keyframe's point ids.
+    /// The local keyframes of `reference`, given every keyframe's point ids.
     pub fn local_keyframes(&self, point_ids: &[&[Option<usize>]], reference: usize) -> Vec<usize> {
         let mut out = vec![reference];
         if let Some(ids) = point_ids.get(reference) {

@@ -42,7 +42,7 @@ pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
-use super::camera::{Camera, Pinhole, UndistortGrid};
+use super::camera::{Camera, UndistortGrid};
 use super::features::{CvResult, Features, Matcher, OrbExtractor};
 use super::icp::Surface;
 use super::trajectory::StampedPose;
@@ -195,10 +195,6 @@ impl Tracker {
 
     pub fn keyframe_count(&self) -> usize {
         self.keyframes.len()
-    }
-
-    pub fn map_point_count(&self) -> usize {
-        self.map.len()
     }
 
     pub fn loops_closed(&self) -> usize {
@@ -421,11 +417,10 @@ impl Tracker {
                     .filter(|p| p.z < self.cfg.max_depth_m)
             })
             .collect();
-        let pinhole = Pinhole::of(camera);
         let undistorted: Vec<Point2<f64>> = features
             .keypoints
             .iter()
-            .map(|k| pinhole.undistort(camera, k))
+            .map(|k| camera.undistort_pixel(k))
             .collect();
         Ok(FrameData {
             grid: KeypointGrid::new(&undistorted, frame.width(), frame.height()),
