@@ -6,7 +6,7 @@ use std::time::Instant;
 use image::RgbImage;
 use semlink_proto::pb;
 use semlink_proto::Intrinsics;
-use semlink_rgbd::color::{ColorCodec, JpegCodec, RawColorCodec};
+use semlink_rgbd::color::{ColorCodec, H264Decoder, JpegCodec, RawColorCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::DepthImage;
 
@@ -22,6 +22,21 @@ pub struct SessionFormat {
     pub height: u32,
     /// The learned codec's model, checked against the hello's id and hash.
     pub learned: Option<Arc<LearnedModel>>,
+}
+
+impl SessionFormat {
+    /// The same stream format: a run's decoder (and an H.264 reference chain)
+    /// carries over from one session to the next when this holds.
+    pub fn same_as(&self, other: &SessionFormat) -> bool {
+        self.color_codec == other.color_codec
+            && self.depth_codec == other.depth_codec
+            && (self.width, self.height) == (other.width, other.height)
+            && match (&self.learned, &other.learned) {
+                (None, None) => true,
+                (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+                _ => false,
+            }
+    }
 }
 
 /// A decoded frame; either half may be absent (they are paired later).
@@ -41,11 +56,22 @@ pub struct DecodedFrame {
 enum ColourDecoder {
     Classical(Box<dyn ColorCodec>),
     Learned(LearnedColorDecoder),
+    /// Inter-coded: decodes in sequence order; a frame whose reference was lost
+    /// is refused (no resend can fix it) and a keyframe asked for.
+    H264(H264Decoder),
 }
+
+/// A lost H.264 reference is asked for again after this many frames without a
+/// keyframe (the first request or its answer may itself have been lost).
+pub const KEYFRAME_REQUEST_REPEAT_FRAMES: u64 = 15;
 
 pub struct FrameDecoder {
     format: SessionFormat,
     color: ColourDecoder,
+    /// The sequence a keyframe was last asked for at, while none has come.
+    keyframe_asked_at: Option<u64>,
+    /// The last frame's colour was lost and the edge should be asked now.
+    keyframe_wanted: bool,
 }
 
 impl FrameDecoder {
@@ -58,6 +84,9 @@ impl FrameDecoder {
                 width: format.width,
                 height: format.height,
             })),
+            (pb::ColorCodec::H264, _) => {
+                ColourDecoder::H264(H264Decoder::new(format.width, format.height)?)
+            }
             (pb::ColorCodec::LearnedVq, Some(model)) => ColourDecoder::Learned(
                 LearnedColorDecoder::new(Arc::clone(model), format.width, format.height),
             ),
@@ -68,7 +97,28 @@ impl FrameDecoder {
                 )))
             }
         };
-        Ok(Self { format, color })
+        Ok(Self {
+            format,
+            color,
+            keyframe_asked_at: None,
+            keyframe_wanted: false,
+        })
+    }
+
+    /// Whether the frame just processed should carry a keyframe request: once
+    /// per broken chain, repeated every [`KEYFRAME_REQUEST_REPEAT_FRAMES`].
+    pub fn take_keyframe_request(&mut self) -> bool {
+        std::mem::take(&mut self.keyframe_wanted)
+    }
+
+    fn note_colour_lost(&mut self, sequence: u64) {
+        let due = self
+            .keyframe_asked_at
+            .is_none_or(|at| sequence < at || sequence - at >= KEYFRAME_REQUEST_REPEAT_FRAMES);
+        if due {
+            self.keyframe_asked_at = Some(sequence);
+            self.keyframe_wanted = true;
+        }
     }
 
     /// A learned session's frames must name its model: one whose header names
@@ -122,6 +172,16 @@ impl FrameDecoder {
                 let img = match &mut self.color {
                     ColourDecoder::Classical(codec) => codec.decode(c)?,
                     ColourDecoder::Learned(dec) => dec.decode_at(c, header.snr_db)?,
+                    ColourDecoder::H264(dec) => match dec.decode(&c.data, header.sequence) {
+                        Ok(img) => {
+                            self.keyframe_asked_at = None;
+                            img
+                        }
+                        Err(e) => {
+                            self.note_colour_lost(header.sequence);
+                            return Err(CloudError::MalformedFrame(format!("H.264: {e}")));
+                        }
+                    },
                 };
                 check_size("colour image", img.dimensions(), (w, h))?;
                 Some((header.rgb_stamp_ns, img))

@@ -262,7 +262,7 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
         CloudError::Unsupported(format!("unknown colour codec id {}", hello.color_codec))
     })?;
     match color_codec {
-        pb::ColorCodec::Jpeg | pb::ColorCodec::Raw => {
+        pb::ColorCodec::Jpeg | pb::ColorCodec::Raw | pb::ColorCodec::H264 => {
             if !hello.model_id.is_empty() || !hello.model_sha256.is_empty() {
                 return Err(CloudError::Unsupported(format!(
                     "model `{}` announced with classical codec {}",
@@ -282,6 +282,11 @@ fn check_hello(hello: &pb::SessionHello) -> CloudResult<SessionFormat> {
         pb::ColorCodec::Unspecified => {
             return Err(CloudError::Unsupported("colour codec not specified".into()))
         }
+    }
+    if color_codec == pb::ColorCodec::H264 {
+        // Refused here rather than on every frame: H.264's 4:2:0 planes need even sizes.
+        semlink_rgbd::color::H264Decoder::new(w, h)
+            .map_err(|e| CloudError::Unsupported(e.to_string()))?;
     }
     let depth_codec = DepthCodecKind::from_wire(hello.depth_codec)
         .map_err(|e| CloudError::Unsupported(e.to_string()))?;

@@ -10,7 +10,7 @@ use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
 use semlink_cloud::pipeline::offline::{
     track_dump, ColourPath, FrameSelection, TrackCodec, TrackOutputs,
 };
-use semlink_cloud::pipeline::replay::LearnedArgs;
+use semlink_cloud::pipeline::replay::{H264Args, LearnedArgs};
 use semlink_cloud::server::{serve, ServerConfig};
 
 #[derive(Parser)]
@@ -95,6 +95,8 @@ enum Command {
         jpeg_quality: u8,
         #[command(flatten)]
         learned: LearnedArgs,
+        #[command(flatten)]
+        h264: H264Args,
         /// Only the first N frames (after --stride).
         #[arg(long)]
         frames: Option<usize>,
@@ -280,6 +282,7 @@ fn main() -> Result<()> {
             codec,
             jpeg_quality,
             learned,
+            h264,
             frames,
             stride,
             out,
@@ -306,7 +309,7 @@ fn main() -> Result<()> {
                 local_map_first: !keyframe_first,
                 ..TrackerConfig::default()
             };
-            let report = ColourPath::new(codec, jpeg_quality, &learned)
+            let report = ColourPath::new(codec, jpeg_quality, &learned, &h264)
                 .and_then(|colour| track_dump(&dump, codec, colour, selection, &outputs, cfg))
                 .with_context(|| format!("tracking {}", dump.display()))?;
             if json {

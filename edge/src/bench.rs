@@ -7,7 +7,7 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use serde::Serialize;
 
-use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::color::{ColorCodec, H264Codec, H264Settings, JpegCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::quality::psnr_db;
 use semlink_rgbd::tum::TumDump;
@@ -16,6 +16,9 @@ use semlink_rgbd::RgbdError;
 use crate::EdgeResult;
 
 pub const JPEG_QUALITIES: [u8; 7] = [10, 25, 50, 75, 85, 90, 95];
+/// H.264 quantizers measured, each with a keyframe a second: the dump's frames
+/// are coded in order, so P frames are measured as a stream has them.
+pub const H264_QPS: [u8; 3] = [26, 30, 38];
 
 #[derive(Debug, Serialize)]
 pub struct ColorRow {
@@ -98,10 +101,16 @@ impl DepthMethod {
 
 pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeResult<BenchReport> {
     let n = max_frames.unwrap_or(usize::MAX).min(dump.len());
-    let mut jpegs: Vec<JpegCodec> = JPEG_QUALITIES
-        .iter()
-        .map(|&q| JpegCodec::new(q))
-        .collect::<Result<_, _>>()?;
+    let mut colour_codecs: Vec<Box<dyn ColorCodec>> = Vec::new();
+    for &q in &JPEG_QUALITIES {
+        colour_codecs.push(Box::new(JpegCodec::new(q)?));
+    }
+    for &qp in &H264_QPS {
+        colour_codecs.push(Box::new(H264Codec::new(H264Settings {
+            qp,
+            ..H264Settings::default()
+        })?));
+    }
     let depth_methods = [
         DepthMethod::Wire(DepthCodecKind::Raw),
         DepthMethod::Wire(DepthCodecKind::Png),
@@ -110,7 +119,7 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
         DepthMethod::Wire(DepthCodecKind::RvlZstd { level: 1 }),
         DepthMethod::Wire(DepthCodecKind::PaletteRc),
     ];
-    let mut color: Vec<Samples> = jpegs.iter().map(|_| Samples::default()).collect();
+    let mut color: Vec<Samples> = colour_codecs.iter().map(|_| Samples::default()).collect();
     let mut depth: Vec<Samples> = depth_methods
         .iter()
         .map(|_| Samples {
@@ -127,7 +136,11 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
     for i in 0..n {
         let frame = dump.load(i)?;
         (width, height) = (frame.width(), frame.height());
-        for (codec, s) in jpegs.iter_mut().zip(&mut color) {
+        let odd = !width.is_multiple_of(2) || !height.is_multiple_of(2);
+        for (codec, s) in colour_codecs.iter_mut().zip(&mut color) {
+            if odd && codec.id() == semlink_proto::pb::ColorCodec::H264 {
+                continue; // 4:2:0 H.264 takes even sizes only
+            }
             let t0 = Instant::now();
             let payload = codec.encode(&frame.rgb)?;
             let t1 = Instant::now();
@@ -155,9 +168,10 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
         frames: n,
         width,
         height,
-        color: jpegs
+        color: colour_codecs
             .iter()
             .zip(color)
+            .filter(|(_, s)| !s.bytes.is_empty())
             .map(|(c, mut s)| {
                 let row = ColorRow {
                     bytes_per_frame: median(&mut s.bytes),

@@ -62,6 +62,10 @@ pub struct SourceConfig {
 pub struct EncodeConfig {
     pub codec: ColorChoice,
     pub jpeg_quality: u8,
+    /// H.264's quantizer, 0 (best) ..= 51 (smallest).
+    pub h264_qp: u8,
+    /// H.264: a keyframe every this many frames (0: only when the cloud asks).
+    pub keyframe_interval: u32,
     pub depth_codec: String,
     pub snr_db: f32,
 }
@@ -138,6 +142,8 @@ impl Default for EncodeConfig {
         Self {
             codec: ColorChoice::Jpeg,
             jpeg_quality: 90,
+            h264_qp: semlink_rgbd::color::h264::DEFAULT_QP,
+            keyframe_interval: semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL,
             depth_codec: "palette-rc".into(),
             snr_db: 20.0,
         }
@@ -199,6 +205,13 @@ impl EdgeConfig {
             return Err(format!(
                 "encode.jpeg_quality must be 1..=100, got {}",
                 self.encode.jpeg_quality
+            ));
+        }
+        if self.encode.h264_qp > semlink_rgbd::color::h264::MAX_QP {
+            return Err(format!(
+                "encode.h264_qp must be 0..={}, got {}",
+                semlink_rgbd::color::h264::MAX_QP,
+                self.encode.h264_qp
             ));
         }
         self.encode

@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use semlink_proto::pb;
 use semlink_proto::Intrinsics;
-use semlink_rgbd::color::{ColorCodec, JpegCodec, RawColorCodec};
+use semlink_rgbd::color::{ColorCodec, H264Codec, H264Settings, JpegCodec, RawColorCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::RgbdFrame;
 
@@ -19,6 +19,8 @@ pub enum ColorChoice {
     Raw,
     /// The learned semantic codec: the `[model]` encoder, VQ codeword indices.
     Learned,
+    /// H.264 (OpenH264): what ROS users stream colour with.
+    H264,
 }
 
 /// What a colour codec is built from: the choice, its settings, the frame size.
@@ -26,6 +28,7 @@ pub enum ColorChoice {
 pub struct ColorSettings<'a> {
     pub choice: ColorChoice,
     pub jpeg_quality: u8,
+    pub h264: H264Settings,
     pub width: u32,
     pub height: u32,
     /// Channel SNR the learned codec encodes for.
@@ -41,6 +44,7 @@ pub fn make_color_codec(s: &ColorSettings<'_>) -> EdgeResult<Box<dyn ColorCodec>
             width: s.width,
             height: s.height,
         }),
+        ColorChoice::H264 => Box::new(H264Codec::new(s.h264)?),
         ColorChoice::Learned => {
             let model = s.model.ok_or_else(|| {
                 EdgeError::Config(
@@ -100,6 +104,11 @@ impl FrameEncoder {
         self.depth
     }
 
+    /// The next colour frame decodes on its own (the cloud lost a reference).
+    pub fn request_keyframe(&mut self) {
+        self.color.request_keyframe();
+    }
+
     pub fn encode(&mut self, frame: &RgbdFrame) -> EdgeResult<(pb::Frame, EncodeTiming)> {
         let t0 = Instant::now();
         let color = self.color.encode(&frame.rgb)?;
@@ -147,6 +156,7 @@ mod tests {
         let settings = ColorSettings {
             choice: ColorChoice::Learned,
             jpeg_quality: 90,
+            h264: H264Settings::default(),
             width: 64,
             height: 48,
             snr_db: 20.0,

@@ -16,6 +16,16 @@ use semlink_edge::uplink::UplinkStats;
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::tum::TumDump;
 
+/// OpenH264 is C++: the static musl agent links Debian's cross libstdc++.a,
+/// which was built against glibc and reads glibc's `__libc_single_threaded`
+/// (2.32+) to skip atomics in a single-threaded process. musl has no such
+/// variable; 0 ("may be multi-threaded") keeps libstdc++ on its always-correct
+/// atomic paths. Only read, never written, by libstdc++.
+#[cfg(target_env = "musl")]
+#[allow(unsafe_code)] // `no_mangle` names the symbol libstdc++.a links against.
+#[no_mangle]
+pub static __libc_single_threaded: std::ffi::c_char = 0;
+
 #[derive(Parser)]
 #[command(name = "semlink-edge", version, about = "semlink edge agent")]
 struct Cli {
@@ -92,6 +102,12 @@ struct StreamArgs {
     codec: ColorChoice,
     #[arg(long, default_value_t = 90)]
     jpeg_quality: u8,
+    /// H.264 quantizer, 0 (best) ..= 51 (smallest).
+    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_QP)]
+    h264_qp: u8,
+    /// H.264: a keyframe every this many frames (0: only when the cloud asks for one).
+    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    keyframe_interval: u32,
     /// raw, png, rvl-zstd or palette-rc
     #[arg(long, default_value = "palette-rc")]
     depth_codec: DepthCodecKind,
@@ -159,6 +175,8 @@ impl StreamArgs {
         cfg.source.max_diff_ms = self.max_diff_ms;
         cfg.encode.codec = self.codec;
         cfg.encode.jpeg_quality = self.jpeg_quality;
+        cfg.encode.h264_qp = self.h264_qp;
+        cfg.encode.keyframe_interval = self.keyframe_interval;
         cfg.encode.depth_codec = self.depth_codec.name();
         cfg.encode.snr_db = self.snr_db;
         cfg.uplink.queue = self.queue;

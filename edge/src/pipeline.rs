@@ -125,6 +125,10 @@ fn produce(
 ) -> ProducerTotals {
     let mut t = ProducerTotals::default();
     let mut errors_in_a_row = 0;
+    // What the encoder last saw of the cloud's keyframe requests and of the
+    // queue's drops: a dropped frame breaks an inter-coded stream, so the next
+    // frame is made a keyframe at once rather than a round trip later.
+    let (mut requests_seen, mut dropped_seen) = (0, 0);
     while !queue.is_closed() && !stop.load(Ordering::Relaxed) {
         let frame = match source.next_frame() {
             Ok(Some(frame)) => frame,
@@ -149,6 +153,14 @@ fn produce(
         errors_in_a_row = 0;
         stats.beat();
         t.read += 1;
+        let (requests, dropped) = (
+            stats.keyframe_requests.load(Ordering::Relaxed),
+            queue.dropped(),
+        );
+        if requests != requests_seen || dropped != dropped_seen {
+            encoder.request_keyframe();
+            (requests_seen, dropped_seen) = (requests, dropped);
+        }
         match encoder.encode(&frame) {
             Ok((mut wire, timing)) => {
                 t.color_ms += timing.color_ms;

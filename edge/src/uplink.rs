@@ -52,6 +52,9 @@ pub struct UplinkStats {
     pub reconnects: AtomicU32,
     /// Sessions the cloud accepted (systemd READY=1 after the first).
     pub sessions: AtomicU32,
+    /// Acks that asked for a keyframe (the cloud lost an H.264 reference): the
+    /// encode thread makes its next colour frame one when this moves.
+    pub keyframe_requests: AtomicU64,
     /// Bumped by every sign of life (frame read, ack, connection attempt,
     /// backoff step): the systemd watchdog is pinged only while it moves.
     pub heartbeat: AtomicU64,
@@ -270,6 +273,10 @@ fn on_ack(
     in_flight: &mut BTreeMap<u64, pb::Frame>,
 ) -> Result<(), SessionEnd> {
     stats.beat();
+    if ack.keyframe_request {
+        tracing::info!(seq = ack.sequence, detail = %ack.detail, "the cloud asks for a keyframe");
+        stats.keyframe_requests.fetch_add(1, Ordering::Relaxed);
+    }
     if ack.status == pb::AckStatus::Retry as i32 && in_flight.contains_key(&ack.sequence) {
         stats.retried.fetch_add(1, Ordering::Relaxed);
         return Err(SessionEnd::Broken(format!(

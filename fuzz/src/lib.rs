@@ -1,5 +1,5 @@
 //! Fuzz targets for what semlink decodes from the network: depth payloads,
-//! the learned codec's codeword grid, JPEG colour, and whole uplink messages
+//! the learned codec's codeword grid, JPEG and H.264 colour, and whole uplink messages
 //! (protobuf, header checks, and every payload they carry).
 //!
 //! Each target takes any bytes and must return: no panic, no endless loop, no
@@ -10,8 +10,8 @@
 use prost::Message;
 use semlink_proto::codewords::CodewordGrid;
 use semlink_proto::pb::{self, uplink_message};
-use semlink_rgbd::color::decode_jpeg;
 use semlink_rgbd::color::MAX_PIXELS;
+use semlink_rgbd::color::{decode_jpeg, H264Decoder};
 use semlink_rgbd::depth::DepthCodecKind;
 
 /// Frame sides the depth target declares, at most: large enough for every
@@ -26,6 +26,7 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("depth", depth),
     ("codewords", codewords),
     ("jpeg", jpeg),
+    ("h264", h264),
     ("uplink", uplink),
 ];
 
@@ -74,6 +75,56 @@ pub fn codewords(data: &[u8]) {
     }
 }
 
+/// An H.264-target input: the session's size and its access units, in order.
+pub type H264Input<'a> = ((u32, u32), Vec<&'a [u8]>);
+
+/// Splits an H.264-target input: the session's size in 16-pixel units (folded
+/// into 1..=64, i.e. up to 1024), then access units, each prefixed by its
+/// length (u16 LE), decoded as consecutive frames.
+pub fn h264_input(data: &[u8]) -> Option<H264Input<'_>> {
+    let [w, h, rest @ ..] = data else {
+        return None;
+    };
+    let mut rest: &[u8] = rest;
+    let side = |v: u8| (u32::from(v) % 64 + 1) * 16;
+    let mut units = Vec::new();
+    while let [a, b, tail @ ..] = rest {
+        let n = usize::from(u16::from_le_bytes([*a, *b])).min(tail.len());
+        units.push(&tail[..n]);
+        rest = &tail[n..];
+    }
+    Some(((side(*w), side(*h)), units))
+}
+
+/// The inverse of [`h264_input`], for seeds (sizes in 16-pixel units).
+pub fn h264_seed(w16: u8, h16: u8, units: &[Vec<u8>]) -> Vec<u8> {
+    let mut out = vec![w16.saturating_sub(1), h16.saturating_sub(1)];
+    for u in units {
+        let n = u.len().min(usize::from(u16::MAX));
+        out.extend((n as u16).to_le_bytes());
+        out.extend(&u[..n]);
+    }
+    out
+}
+
+pub fn h264(data: &[u8]) {
+    if let Some(((w, h), units)) = h264_input(data) {
+        decode_h264(w, h, &units);
+    }
+}
+
+/// Access units decode, in order, to the session's size or are errors.
+fn decode_h264(w: u32, h: u32, units: &[&[u8]]) {
+    let Ok(mut decoder) = H264Decoder::new(w, h) else {
+        return;
+    };
+    for (i, unit) in units.iter().enumerate() {
+        if let Ok(img) = decoder.decode(unit, i as u64 + 1) {
+            assert_eq!(img.dimensions(), (w, h));
+        }
+    }
+}
+
 pub fn jpeg(data: &[u8]) {
     if let Ok(img) = decode_jpeg(data) {
         assert!(u64::from(img.width()) * u64::from(img.height()) <= MAX_PIXELS);
@@ -102,6 +153,15 @@ pub fn uplink(data: &[u8]) {
         match pb::ColorCodec::try_from(c.codec) {
             Ok(pb::ColorCodec::Jpeg) => jpeg(&c.data),
             Ok(pb::ColorCodec::LearnedVq) => codewords(&c.data),
+            Ok(pb::ColorCodec::H264) => {
+                let (w, h) = frame
+                    .header
+                    .as_ref()
+                    .map_or((0, 0), |h| (h.width, h.height));
+                if w <= MAX_FUZZ_SIDE && h <= MAX_FUZZ_SIDE {
+                    decode_h264(w, h, &[&c.data]);
+                }
+            }
             _ => {}
         }
     }

@@ -114,10 +114,23 @@ fn eval_prints_the_named_figures() {
         "1,5,50",
         "--sizes",
         "640x480",
+        "--h264-qps",
+        "30,46",
+        "--task-jpeg-qualities",
+        "50",
+        "--task-h264-qps",
+        "30",
         "--out",
         path_str(&out),
     ]));
-    for m in ["ours", "ours-no-attention", "deep-jscc", "vq-vae", "jpeg"] {
+    for m in [
+        "ours",
+        "ours-no-attention",
+        "deep-jscc",
+        "vq-vae",
+        "jpeg",
+        "h264",
+    ] {
         let high = report["psnr_vs_snr"][m]["20"].as_f64().unwrap_or(0.0);
         assert!(high > 15.0, "{m} at 20 dB: {high}");
     }
@@ -126,6 +139,37 @@ fn eval_prints_the_named_figures() {
     assert!(jpeg["0"].as_f64() < jpeg["20"].as_f64(), "{jpeg}");
     assert!(report["rd"]["ours"].as_array().map_or(0, Vec::len) >= 2);
     assert_eq!(report["rd"]["jpeg"].as_array().map_or(0, Vec::len), 3);
+    // H.264: the quantizer orders bytes and quality; ours is compared at each point.
+    let h264 = report["rd"]["h264"].as_array().expect("rd.h264");
+    assert_eq!(h264.len(), 2);
+    assert!(h264[0]["bytes_per_frame"].as_f64() > h264[1]["bytes_per_frame"].as_f64());
+    assert!(h264[0]["psnr_db"].as_f64() > h264[1]["psnr_db"].as_f64());
+    let per_point = report["h264_ratio_per_point"]
+        .as_array()
+        .expect("h264 ratios");
+    assert_eq!(
+        per_point.len(),
+        report["rd"]["ours"].as_array().map_or(0, Vec::len)
+    );
+    assert!(
+        report["encode_ms_640x480"]["h264-qp30"]
+            .as_f64()
+            .unwrap_or(0.0)
+            > 0.0
+    );
+    // Rate–task: every operating point tracked; bytes and PSNR from its rd point.
+    let task = &report["task"];
+    for (m, n) in [("raw", 1), ("jpeg", 1), ("h264", 1)] {
+        let pts = task[m]
+            .as_array()
+            .unwrap_or_else(|| panic!("task.{m}: {task}"));
+        assert_eq!(pts.len(), n, "{m}");
+        assert!(pts[0]["ate_rmse_m"].as_f64().is_some(), "{m}: {}", pts[0]);
+        assert!(pts[0]["miou"].is_null(), "no labelled dump given");
+    }
+    assert_eq!(task["h264"][0]["label"], "qp30");
+    assert!(task["h264"][0]["bytes_per_frame"].as_f64().unwrap_or(0.0) > 0.0);
+    assert!(task["ours"].as_array().map_or(0, Vec::len) >= 2, "{task}");
     for m in ["ours", "jpeg-q90", "vq-vae", "deep-jscc"] {
         assert!(
             report["encode_ms_640x480"][m].as_f64().unwrap_or(0.0) > 0.0,
@@ -140,6 +184,7 @@ fn eval_prints_the_named_figures() {
         "ms_ssim_vs_snr.png",
         "rd.png",
         "time_vs_size.png",
+        "ate_vs_bytes.png",
     ] {
         assert!(image::open(out.join(p)).is_ok(), "{p}");
     }
@@ -224,6 +269,41 @@ fn a_tiny_model_trains_exports_and_refuses_the_test_set() {
         assert!(model.join(f).is_file(), "{f}");
     }
     assert!(work.join("curves.csv").is_file() && work.join("psnr.png").is_file());
+    // Fine-tuning from that model: its architecture, the PSNR before and after.
+    let tuned = tmp.path().join("tuned");
+    let out = cloud(&[
+        "train",
+        "--json",
+        "--init",
+        path_str(&model),
+        "--data",
+        path_str(&images),
+        "--out",
+        path_str(&tmp.path().join("tune-work")),
+        "--model-out",
+        path_str(&tuned),
+        "--iterations",
+        "3",
+        "--batch",
+        "2",
+        "--crop",
+        "32",
+        "--holdout-every",
+        "3",
+    ]);
+    let tune = json(&out);
+    assert_eq!(tune["init_model_id"], m["model_id"], "{tune}");
+    assert!(
+        tune["init_val_psnr_db"]["analog"]["20"].as_f64().is_some(),
+        "{tune}"
+    );
+    let t = manifest(&tuned);
+    assert_eq!(
+        t["config"]["codebook_size"], 16,
+        "the init model's architecture"
+    );
+    assert_eq!(t["training"]["init_model"], m["model_id"]);
+    assert_ne!(t["model_id"], m["model_id"]);
     // The test sequence, even under another path, is never trained on.
     let tum = tmp.path().join("tum_fr1_rpy_head");
     std::os::unix::fs::symlink(&images, &tum).expect("symlink");

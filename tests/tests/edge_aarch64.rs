@@ -113,6 +113,50 @@ fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
         );
         assert_eq!(a.depth, b.depth, "frame {i}");
     }
+    // H.264 colour (OpenH264 is C++: the static musl build links libstdc++ too).
+    let h264 = under_qemu(
+        &qemu,
+        &bin,
+        &[
+            "stream",
+            "--dump",
+            fixture().to_str().expect("utf-8"),
+            "--cloud",
+            &cloud.url(),
+            "--token-file",
+            token.to_str().expect("utf-8"),
+            "--codec",
+            "h264",
+            "--pace",
+            "fast",
+            "--robot-id",
+            "tx2",
+            "--run-id",
+            "65",
+            "--json",
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&h264.stdout);
+    assert!(
+        h264.status.success(),
+        "aarch64 edge with H.264 failed: {}\n{stdout}",
+        String::from_utf8_lossy(&h264.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary JSON");
+    assert_eq!(s["frames_acked"], 5, "{s}");
+    assert_eq!(s["frames_rejected"], 0, "{s}");
+    let written =
+        semlink_rgbd::tum::TumDump::open(cloud.out.join("tx2/run-65")).expect("cloud dump");
+    assert_eq!(written.len(), sent.len());
+    for i in 0..sent.len() {
+        let (a, b) = (
+            sent.load(i).expect("frame"),
+            written.load(i).expect("frame"),
+        );
+        let p = semlink_rgbd::quality::psnr_db(&a.rgb, &b.rgb).unwrap_or(0.0);
+        assert!(p > 28.0, "frame {i}: H.264 from aarch64 at {p:.1} dB");
+    }
+    cloud.assert_alive();
     // For the record: encode cost on an emulated Cortex-A57 (qemu is slower than the real core).
     let bench = under_qemu(
         &qemu,
@@ -127,8 +171,9 @@ fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
     assert!(bench.status.success());
     let b: serde_json::Value = serde_json::from_slice(&bench.stdout).expect("bench JSON");
     eprintln!(
-        "aarch64 under qemu: jpeg-q90 encode {:.1} ms, palette-rc encode {:.1} ms per 640x480 frame; binary {} bytes",
+        "aarch64 under qemu: jpeg-q90 encode {:.1} ms, h264-qp30 encode {:.1} ms, palette-rc encode {:.1} ms per 640x480 frame; binary {} bytes",
         b["color"]["jpeg-q90"]["encode_ms"].as_f64().unwrap_or(f64::NAN),
+        b["color"]["h264-qp30-g30"]["encode_ms"].as_f64().unwrap_or(f64::NAN),
         b["depth"]["palette-rc"]["encode_ms"].as_f64().unwrap_or(f64::NAN),
         std::fs::metadata(&bin).map(|m| m.len()).unwrap_or(0)
     );

@@ -39,6 +39,11 @@ impl Model {
 
 /// The first model directory (by name) that a VQ codec's cloud half can serve.
 fn shipped_model() -> Option<Model> {
+    shipped_models().into_iter().next()
+}
+
+/// Every model directory (by name) that a VQ codec's cloud half can serve.
+fn shipped_models() -> Vec<Model> {
     let root = std::env::var_os("SEMLINK_CODEC_MODELS")
         .map(PathBuf::from)
         .unwrap_or_else(|| common::repo_root().join("models/codec"));
@@ -46,17 +51,20 @@ fn shipped_model() -> Option<Model> {
         .map(|rd| rd.filter_map(Result::ok).map(|e| e.path()).collect())
         .unwrap_or_default();
     dirs.sort();
-    let found = dirs.into_iter().find_map(|dir| {
-        let manifest = ModelManifest::load(&dir.join("manifest.json")).ok()?;
-        let vq = manifest.details.get("config")?.get("kind")?.as_str()? != "deep-jscc";
-        let named = dir.file_name()?.to_str()? == manifest.model_id;
-        (vq && named && dir.join(&manifest.encoder_file).is_file()).then(|| Model {
-            root: root.clone(),
-            dir,
-            manifest,
+    let found: Vec<Model> = dirs
+        .into_iter()
+        .filter_map(|dir| {
+            let manifest = ModelManifest::load(&dir.join("manifest.json")).ok()?;
+            let vq = manifest.details.get("config")?.get("kind")?.as_str()? != "deep-jscc";
+            let named = dir.file_name()?.to_str()? == manifest.model_id;
+            (vq && named && dir.join(&manifest.encoder_file).is_file()).then(|| Model {
+                root: root.clone(),
+                dir,
+                manifest,
+            })
         })
-    });
-    if found.is_none() {
+        .collect();
+    if found.is_empty() {
         eprintln!(
             "SKIPPED: no shipped codec model (no VQ model directory under {})",
             root.display()
@@ -132,6 +140,66 @@ fn learned_frames_stream_and_arrive_decoded() {
     assert!(min > 15.0, "PSNR {min:.2} dB");
     let sessions = cloud.http_get("/sessions").unwrap();
     assert!(sessions.contains("\"frames_ok\":5"), "{sessions}");
+}
+
+/// A knowledge-base update: the cloud offers an old and a new model at once; a
+/// robot that switched streams with the new one while another, not yet switched,
+/// keeps streaming with the old one, and both are decoded.
+#[test]
+fn robots_on_an_old_and_a_new_model_are_decoded_side_by_side() {
+    let models = shipped_models();
+    let [old, new, ..] = &models[..] else {
+        eprintln!("SKIPPED: fewer than two shipped VQ codec models");
+        return;
+    };
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start_with(work.path(), &["--models", path_str(&old.root)]);
+    let token = token_file(work.path());
+    let stream = |robot: &str, model: &Model| {
+        let cache = work.path().join(format!("cache-{robot}"));
+        edge(&[
+            "stream",
+            "--dump",
+            path_str(&fixture()),
+            "--cloud",
+            &cloud.url(),
+            "--token-file",
+            path_str(&token),
+            "--codec",
+            "learned",
+            "--model",
+            &model.manifest.model_id,
+            "--model-cache",
+            path_str(&cache),
+            "--robot-id",
+            robot,
+            "--pace",
+            "recorded",
+            "--run-id",
+            "1",
+            "--json",
+        ])
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| stream("not-switched", old));
+        let b = s.spawn(|| stream("switched", new));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    for (robot, out, model) in [("not-switched", a, old), ("switched", b, new)] {
+        assert!(
+            out.status.success(),
+            "{robot}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(s["frames_acked"], 5, "{robot}: {s}");
+        assert_eq!(s["frames_rejected"], 0, "{robot}: {s}");
+        let got = TumDump::open(cloud.out.join(format!("{robot}/run-1"))).unwrap();
+        let sent = TumDump::open(fixture()).unwrap();
+        let p = psnr_db(&sent.load(0).unwrap().rgb, &got.load(0).unwrap().rgb).unwrap();
+        println!("{robot} on {}: {p:.2} dB", model.manifest.model_id);
+        assert!(p > 15.0, "{robot}: {p:.2} dB");
+    }
 }
 
 fn hello(model_id: &str, sha256: Vec<u8>) -> pb::SessionHello {

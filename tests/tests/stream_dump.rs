@@ -101,6 +101,7 @@ fn bench_json_has_the_documented_keys() {
     assert_eq!(v["frames"], 5);
     let color = v["color"].as_object().unwrap();
     assert!(color.contains_key("jpeg-q90"), "{v}");
+    assert!(color.contains_key("h264-qp30-g30"), "{v}");
     for row in color.values() {
         for key in ["bytes_per_frame", "encode_ms", "psnr_db"] {
             assert!(row[key].as_f64().is_some(), "{key} in {row}");

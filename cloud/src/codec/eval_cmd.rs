@@ -4,11 +4,9 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use image::RgbImage;
 use rand::SeedableRng;
-use semlink_encoder::runner::OnnxEncoder;
 use semlink_nn::codec::channel::{bpsk_ber, flip_bits};
 use semlink_nn::codec::model::Path as ChannelPath;
 use semlink_nn::codec::quality::{ms_ssim, psnr};
@@ -16,9 +14,9 @@ use semlink_nn::codec::{CodecKind, CodecNet};
 use semlink_nn::segment::input::rgb_u8_tensor;
 use semlink_rgbd::color::{decode_jpeg, ColorCodec, JpegCodec};
 use semlink_rgbd::tum::TumDump;
-use serde::Serialize;
 use tch::{Kind, Tensor};
 
+pub use super::eval_report::{EvalReport, PointRatio, RdPoint, Timing};
 use super::model_dir::{CodecModel, ENCODER_FILE};
 use crate::{CloudError, CloudResult};
 
@@ -40,6 +38,33 @@ pub struct EvalArgs {
     /// JPEG quality on the noisy digital channel (PSNR vs SNR).
     #[arg(long, default_value_t = 50)]
     pub jpeg_channel_quality: u8,
+    /// H.264 quantizers for the rate–distortion curve.
+    #[arg(long, value_delimiter = ',', default_values_t = [18u8, 22, 26, 30, 34, 38, 42, 46, 51])]
+    pub h264_qps: Vec<u8>,
+    /// H.264 quantizer on the noisy digital channel (PSNR vs SNR).
+    #[arg(long, default_value_t = 38)]
+    pub h264_channel_qp: u8,
+    /// H.264: a keyframe every this many frames.
+    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    pub keyframe_interval: u32,
+    /// H.264 codes this many of the dump's first frames, consecutively.
+    #[arg(long, default_value_t = 300)]
+    pub h264_frames: usize,
+    /// Rate–task curves: JPEG qualities tracked (and segmented).
+    #[arg(long, value_delimiter = ',', default_values_t = [10u8, 50, 90])]
+    pub task_jpeg_qualities: Vec<u8>,
+    /// Rate–task curves: H.264 quantizers tracked (and segmented).
+    #[arg(long, value_delimiter = ',', default_values_t = [26u8, 34, 42])]
+    pub task_h264_qps: Vec<u8>,
+    /// Labelled dumps (label.txt) for the rate–task curves' mIoU; none: no mIoU.
+    #[arg(long, num_args = 1..)]
+    pub task_seg_dump: Vec<PathBuf>,
+    /// The segmenter the rate–task curves' mIoU is measured with.
+    #[command(flatten)]
+    pub segmenter: crate::segment::SegmenterChoice,
+    /// Skip the rate–task curves (they track the dump once per operating point).
+    #[arg(long)]
+    pub no_task: bool,
     #[arg(long, value_delimiter = ',', default_values = ["160x120", "320x240", "640x480", "1280x960"])]
     pub sizes: Vec<String>,
     /// Link rates for the transmit time, Mbit/s.
@@ -52,69 +77,16 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-#[derive(Debug, Clone, Serialize)]
-pub struct RdPoint {
-    pub label: String,
-    pub bytes_per_frame: f64,
-    pub bpp: f64,
-    pub psnr_db: f64,
-    pub ms_ssim: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct PointRatio {
-    pub label: String,
-    pub psnr_db: f64,
-    pub bytes_per_frame: f64,
-    /// JPEG bytes ÷ ours at this PSNR, when JPEG's measured qualities reach it.
-    pub ratio: Option<f64>,
-    /// JPEG's smallest file (its lowest quality, at a higher PSNR than ours when `ratio`
-    /// is missing) ÷ ours.
-    pub smallest_jpeg_ratio: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Timing {
-    pub size: String,
-    /// Edge encode (tract, 1 thread; libtorch 1 thread for Deep-JSCC).
-    pub encode_ms: f64,
-    /// Cloud decode (libtorch, 1 thread).
-    pub decode_ms: f64,
-    /// Bits (or real channel uses, one BPSK bit-time each) per frame.
-    pub bits: f64,
-    /// Link rate (Mbit/s) → encode + transmit + decode, ms.
-    pub end_to_end_ms: BTreeMap<String, f64>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct EvalReport {
-    pub frames: usize,
-    pub psnr_vs_snr: BTreeMap<String, BTreeMap<String, f64>>,
-    pub ms_ssim_vs_snr: BTreeMap<String, BTreeMap<String, f64>>,
-    pub rd: BTreeMap<String, Vec<RdPoint>>,
-    /// JPEG bytes ÷ ours at our best operating point's PSNR (log-bytes interpolated).
-    pub jpeg_bytes_ratio_at_equal_psnr: Option<f64>,
-    /// Where the ratio was taken: our point and the JPEG bytes there.
-    pub ratio_at: Option<(RdPoint, f64)>,
-    /// Every operating point of ours against JPEG.
-    pub jpeg_ratio_per_point: Vec<PointRatio>,
-    pub encode_ms_640x480: BTreeMap<String, f64>,
-    pub time_vs_size: BTreeMap<String, Vec<Timing>>,
-    /// Share of the K codes used on the test frames, per VQ model.
-    pub codebook_usage: BTreeMap<String, f64>,
-    pub models: BTreeMap<String, String>,
-    pub plots: Vec<String>,
-}
-
 pub(super) fn internal(e: impl std::fmt::Display) -> CloudError {
     CloudError::Internal(e.to_string())
 }
 
 /// A model and the names it goes by in the tables.
-struct Method {
-    name: String,
-    model: CodecModel,
-    onnx: Option<Vec<u8>>,
+pub(super) struct Method {
+    pub(super) name: String,
+    pub(super) dir: PathBuf,
+    pub(super) model: CodecModel,
+    pub(super) onnx: Option<Vec<u8>>,
 }
 
 fn method_name(model: &CodecModel, main: bool) -> String {
@@ -143,7 +115,7 @@ fn default_models() -> CloudResult<Vec<PathBuf>> {
     Ok(dirs)
 }
 
-fn to_tensor(rgb: &RgbImage) -> Tensor {
+pub(super) fn to_tensor(rgb: &RgbImage) -> Tensor {
     rgb_u8_tensor(rgb).unsqueeze(0).to_kind(Kind::Float) / 255.0
 }
 
@@ -183,22 +155,6 @@ fn jpeg_over_channel(
     Ok((img, bytes))
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
-fn time_ms(reps: usize, mut f: impl FnMut() -> CloudResult<()>) -> CloudResult<f64> {
-    f()?; // warm-up
-    let mut t = Vec::new();
-    for _ in 0..reps {
-        let s = Instant::now();
-        f()?;
-        t.push(s.elapsed().as_secs_f64() * 1e3);
-    }
-    Ok(median(t))
-}
-
 pub(super) fn parse_size(s: &str) -> CloudResult<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
@@ -212,8 +168,8 @@ pub(super) fn parse_size(s: &str) -> CloudResult<(u32, u32)> {
     Ok((p(w)?, p(h)?))
 }
 
-/// JPEG bytes at `psnr` by interpolating log(bytes) between the two nearest qualities.
-fn jpeg_bytes_at(points: &[RdPoint], psnr_db: f64) -> Option<f64> {
+/// A codec's bytes at `psnr`, interpolating log(bytes) between its two nearest points.
+fn bytes_at_psnr(points: &[RdPoint], psnr_db: f64) -> Option<f64> {
     let mut pts: Vec<&RdPoint> = points.iter().collect();
     pts.sort_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db));
     pts.windows(2).find_map(|w| {
@@ -251,6 +207,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         };
         methods.push(Method {
             name: method_name(&model, main),
+            dir: d.clone(),
             model,
             onnx,
         });
@@ -265,6 +222,14 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         .take(args.frames.max(1))
         .map(|i| dump.load(i).map(|f| f.rgb).map_err(internal))
         .collect::<CloudResult<_>>()?;
+    // H.264 is inter-coded: it gets the dump's first frames in a row.
+    let stream: Vec<RgbImage> = (0..dump.len().min(args.h264_frames.max(1)))
+        .map(|i| dump.load(i).map(|f| f.rgb).map_err(internal))
+        .collect::<CloudResult<_>>()?;
+    let h264 = |qp| semlink_rgbd::color::H264Settings {
+        qp,
+        keyframe_interval: args.keyframe_interval,
+    };
     let (fw, fh) = frames[0].dimensions();
     let pixels = (fw * fh) as f64;
     let bar = crate::pipeline::replay::frame_bar(progress, 0, "evaluations")
@@ -284,7 +249,9 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         }
     }
     curves.push(("jpeg".into(), ChannelPath::Digital, None));
-    bar.set_length((curves.len() * args.snrs.len() * frames.len()) as u64);
+    bar.set_length(
+        ((curves.len() * frames.len() + 1) * args.snrs.len() + args.h264_qps.len()) as u64,
+    );
     for (label, path, m) in &curves {
         for &snr in &args.snrs {
             let (mut p, mut s) = (0.0, 0.0);
@@ -309,6 +276,25 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
                 .or_default()
                 .insert(format!("{snr}"), s / n);
         }
+    }
+    for (i, &snr) in args.snrs.iter().enumerate() {
+        let q = super::eval_h264::run_sequence(
+            &stream,
+            h264(args.h264_channel_qp),
+            snr,
+            2000 + i as u64,
+            true,
+        )?;
+        let key = format!("{snr}");
+        psnr_vs_snr
+            .entry("h264".into())
+            .or_default()
+            .insert(key.clone(), q.psnr_db);
+        ssim_vs_snr
+            .entry("h264".into())
+            .or_default()
+            .insert(key, q.ms_ssim);
+        bar.inc(1);
     }
 
     // 2. Rate–distortion without channel noise.
@@ -374,13 +360,31 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
             ms_ssim: s / n,
         });
     }
+    let h264_points =
+        super::eval_h264::rd_points(&stream, &args.h264_qps, args.keyframe_interval, || {
+            bar.inc(1)
+        })?;
+    let h264_per_point = rd
+        .get("ours")
+        .map(|v| {
+            v.iter()
+                .map(|p| super::eval_report::H264Ratio {
+                    label: p.label.clone(),
+                    psnr_db: p.psnr_db,
+                    bytes_per_frame: p.bytes_per_frame,
+                    ratio: bytes_at_psnr(&h264_points, p.psnr_db).map(|b| b / p.bytes_per_frame),
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    rd.insert("h264".into(), h264_points);
     let best = rd
         .get("ours")
         .and_then(|v| v.iter().max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db)))
         .cloned();
     let jpeg_at = best
         .as_ref()
-        .and_then(|b| jpeg_bytes_at(rd.get("jpeg").map_or(&[][..], |v| v), b.psnr_db));
+        .and_then(|b| bytes_at_psnr(rd.get("jpeg").map_or(&[][..], |v| v), b.psnr_db));
     let ratio = best
         .as_ref()
         .zip(jpeg_at)
@@ -398,99 +402,49 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
                     label: p.label.clone(),
                     psnr_db: p.psnr_db,
                     bytes_per_frame: p.bytes_per_frame,
-                    ratio: jpeg_bytes_at(&jpeg_points, p.psnr_db).map(|j| j / p.bytes_per_frame),
+                    ratio: bytes_at_psnr(&jpeg_points, p.psnr_db).map(|j| j / p.bytes_per_frame),
                     smallest_jpeg_ratio: smallest_jpeg / p.bytes_per_frame,
                 })
                 .collect()
         })
         .unwrap_or_default();
 
-    // 3. Time vs image size.
-    let mut timing: BTreeMap<String, Vec<Timing>> = BTreeMap::new();
-    let sizes: Vec<(u32, u32)> = args
-        .sizes
-        .iter()
-        .map(|s| parse_size(s))
-        .collect::<CloudResult<_>>()?;
-    for &(w, h) in &sizes {
-        let rgb = image::imageops::resize(&frames[0], w, h, image::imageops::FilterType::Triangle);
-        let x = to_tensor(&rgb);
-        let snr = Tensor::from_slice(&[10.0f32]);
-        let e2e = |enc: f64, dec: f64, bits: f64| -> BTreeMap<String, f64> {
-            args.links_mbps
+    // 3. What the codecs do to the tasks.
+    let task = if args.no_task {
+        BTreeMap::new()
+    } else {
+        use super::eval_task::{task_curves, OperatingPoint, TaskInputs};
+        let mut points = vec![OperatingPoint::raw()];
+        points.extend(
+            args.task_jpeg_qualities
                 .iter()
-                .map(|&r| (format!("{r}"), enc + dec + bits / (r * 1e3)))
-                .collect()
+                .map(|&q| OperatingPoint::jpeg(q)),
+        );
+        points.extend(
+            args.task_h264_qps
+                .iter()
+                .map(|&qp| OperatingPoint::h264(qp, args.keyframe_interval)),
+        );
+        let ours = rd.get("ours").cloned().unwrap_or_default();
+        points.extend(
+            methods
+                .iter()
+                .filter(|m| ours.iter().any(|p| p.label == m.name))
+                .map(|m| OperatingPoint::learned(m.name.clone(), &m.dir)),
+        );
+        bar.inc_length(points.len() as u64);
+        bar.set_message("rate-task: tracking each operating point");
+        let inputs = TaskInputs {
+            dump: &args.dump,
+            seg_dumps: &args.task_seg_dump,
+            segmenter: &args.segmenter,
+            out: &args.out.join("task"),
         };
-        for m in methods.iter().filter(|m| !m.name.contains("-no-attention")) {
-            let c = m.model.details.config;
-            let t = match (&m.model.net, &m.onnx) {
-                (CodecNet::Vq(net), Some(onnx)) => {
-                    let runner =
-                        OnnxEncoder::from_bytes(onnx, w as usize, h as usize).map_err(internal)?;
-                    let mut grid = None;
-                    let enc = time_ms(5, || {
-                        grid = Some(runner.encode(rgb.as_raw(), 10.0).map_err(internal)?);
-                        Ok(())
-                    })?;
-                    let grid = grid.ok_or_else(|| internal("no grid"))?;
-                    let idx = Tensor::from_slice(
-                        &grid.indices.iter().map(|&v| v as i64).collect::<Vec<_>>(),
-                    )
-                    .view([1, grid.height as i64, grid.width as i64]);
-                    let dec = time_ms(3, || {
-                        let _ = tch::no_grad(|| net.decode_indices(&idx, &snr, h as i64, w as i64));
-                        Ok(())
-                    })?;
-                    let bits = grid.pack().len() as f64 * 8.0;
-                    Timing {
-                        size: format!("{w}x{h}"),
-                        encode_ms: enc,
-                        decode_ms: dec,
-                        bits,
-                        end_to_end_ms: e2e(enc, dec, bits),
-                    }
-                }
-                (CodecNet::DeepJscc(net), _) => {
-                    let mut sym = None;
-                    let enc = time_ms(3, || {
-                        sym = Some(tch::no_grad(|| net.encode(&x)));
-                        Ok(())
-                    })?;
-                    let sym = sym.ok_or_else(|| internal("no symbols"))?;
-                    let dec = time_ms(3, || {
-                        let _ = tch::no_grad(|| net.decode(&sym, h as i64, w as i64));
-                        Ok(())
-                    })?;
-                    let bits = c.channel_uses(w as i64, h as i64) as f64;
-                    Timing {
-                        size: format!("{w}x{h}"),
-                        encode_ms: enc,
-                        decode_ms: dec,
-                        bits,
-                        end_to_end_ms: e2e(enc, dec, bits),
-                    }
-                }
-                _ => continue,
-            };
-            timing.entry(m.name.clone()).or_default().push(t);
-        }
-        let mut codec = JpegCodec::new(90).map_err(internal)?;
-        let mut data = Vec::new();
-        let enc = time_ms(5, || {
-            data = codec.encode(&rgb).map_err(internal)?.data;
-            Ok(())
-        })?;
-        let dec = time_ms(5, || decode_jpeg(&data).map(|_| ()).map_err(internal))?;
-        let bits = data.len() as f64 * 8.0;
-        timing.entry("jpeg-q90".into()).or_default().push(Timing {
-            size: format!("{w}x{h}"),
-            encode_ms: enc,
-            decode_ms: dec,
-            bits,
-            end_to_end_ms: e2e(enc, dec, bits),
-        });
-    }
+        task_curves(&inputs, &points, &rd, || bar.inc(1))?
+    };
+
+    // 4. Time vs image size.
+    let timing = super::eval_timing::time_vs_size(args, &methods, &frames[0], &stream)?;
     bar.finish_and_clear();
     let encode_ms_640x480 = timing
         .iter()
@@ -500,8 +454,14 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
                 .map(|t| (k.clone(), t.encode_ms))
         })
         .collect();
-    let plots =
-        super::eval_report::write_plots(&args.out, &psnr_vs_snr, &ssim_vs_snr, &rd, &timing)?;
+    let plots = super::eval_report::write_plots(
+        &args.out,
+        &psnr_vs_snr,
+        &ssim_vs_snr,
+        &rd,
+        &timing,
+        &task,
+    )?;
     Ok(EvalReport {
         frames: frames.len(),
         psnr_vs_snr,
@@ -510,6 +470,8 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         jpeg_bytes_ratio_at_equal_psnr: ratio,
         ratio_at: best.zip(jpeg_at),
         jpeg_ratio_per_point: per_point,
+        h264_ratio_per_point: h264_per_point,
+        task,
         encode_ms_640x480,
         time_vs_size: timing,
         codebook_usage: usage,

@@ -4,7 +4,10 @@
 //! (`semlink-cloud eval`, [`eval_cmd`]).
 
 pub mod eval_cmd;
+mod eval_h264;
 mod eval_report;
+mod eval_task;
+mod eval_timing;
 pub mod export;
 pub mod export_cmd;
 pub mod learned;

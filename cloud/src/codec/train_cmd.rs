@@ -59,6 +59,11 @@ pub struct TrainCodecArgs {
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
+    /// Fine-tune: start from this codec model directory (its architecture; the
+    /// architecture flags are then ignored), e.g. on the runs `serve` recorded:
+    /// `--init models/codec/<id> --data OUT/<robot>/run-*`.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// libtorch threads (1 is faster than 2 on these machines).
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
@@ -77,6 +82,29 @@ pub struct TrainCodecReport {
     /// Held-out PSNR at 0, 10 and 20 dB SNR on the family's paths.
     pub val_psnr_db: serde_json::Value,
     pub codebook_usage: Option<f64>,
+    /// With `--init`: the model started from, and its PSNR on the same held-out frames.
+    pub init_model_id: Option<String>,
+    pub init_val_psnr_db: Option<serde_json::Value>,
+}
+
+/// Held-out PSNR at 0, 10 and 20 dB SNR on each of the family's paths, and codebook use.
+fn held_out(
+    net: &CodecNet,
+    model: &CodecConfig,
+    val: &ImageSet,
+) -> CloudResult<(serde_json::Value, Option<f64>)> {
+    let mut val_psnr = serde_json::Map::new();
+    let mut usage = None;
+    for &path in CodecNet::paths(model) {
+        let mut by_snr = serde_json::Map::new();
+        for snr in [0.0, 10.0, 20.0] {
+            let (p, u) = evaluate(net, val, snr, path)?;
+            usage = usage.or(u);
+            by_snr.insert(format!("{snr}"), serde_json::json!(p));
+        }
+        val_psnr.insert(format!("{path:?}").to_lowercase(), by_snr.into());
+    }
+    Ok((val_psnr.into(), usage))
 }
 
 /// The test sequence must never be trained on.
@@ -99,14 +127,22 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
     let [w1, w2, w3] = args.widths[..] else {
         return Err(internal("--widths takes three numbers".into()));
     };
-    let model = CodecConfig {
-        kind: args.kind,
-        widths: [w1, w2, w3],
-        code_dim: args.code_dim,
-        codebook_size: args.codebook_size,
-        downsample: args.downsample,
-        channel_symbols: args.channel_symbols,
-        attention: !args.no_attention,
+    let init = args
+        .init
+        .as_deref()
+        .map(super::model_dir::CodecModel::load)
+        .transpose()?;
+    let model = match &init {
+        Some(m) => m.details.config,
+        None => CodecConfig {
+            kind: args.kind,
+            widths: [w1, w2, w3],
+            code_dim: args.code_dim,
+            codebook_size: args.codebook_size,
+            downsample: args.downsample,
+            channel_symbols: args.channel_symbols,
+            attention: !args.no_attention,
+        },
     };
     model.validate().map_err(internal)?;
     if args.batch == 0 || args.iterations == 0 || args.holdout_every < 2 || args.crop < 32 {
@@ -134,6 +170,10 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
     let train_set = ImageSet::load(&train_files, args.crop as u32, &loading)?;
     let val_set = ImageSet::load(&val_files, 32, &loading)?;
     loading.finish_and_clear();
+    let before = match &init {
+        Some(m) => Some(held_out(&m.net, &model, &val_set)?.0),
+        None => None,
+    };
     let cfg = CodecTrainConfig {
         model,
         iterations: args.iterations,
@@ -141,6 +181,7 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         crop: args.crop,
         learning_rate: args.learning_rate,
         eval_every: (args.iterations / 12).max(1),
+        init_weights: init.as_ref().map(|m| m.dir.join(&m.details.weights_file)),
         ..CodecTrainConfig::default()
     };
     let started = std::time::Instant::now();
@@ -156,17 +197,7 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
     training.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
 
-    let mut val_psnr = serde_json::Map::new();
-    let mut usage = None;
-    for &path in CodecNet::paths(&model) {
-        let mut by_snr = serde_json::Map::new();
-        for snr in [0.0, 10.0, 20.0] {
-            let (p, u) = evaluate(&net, &val_set, snr, path)?;
-            usage = usage.or(u);
-            by_snr.insert(format!("{snr}"), serde_json::json!(p));
-        }
-        val_psnr.insert(format!("{path:?}").to_lowercase(), by_snr.into());
-    }
+    let (val_psnr, usage) = held_out(&net, &model, &val_set)?;
     let architecture = match (model.kind, model.attention) {
         (CodecKind::Semantic, true) => "semvq",
         (CodecKind::Semantic, false) => "semvq-noatt",
@@ -200,11 +231,16 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
             "snr_range_db": cfg.snr_range_db,
             "seconds": seconds,
             "final_loss": curve.last().map(|p| p.loss),
+            "init_model": init.as_ref().map(|m| m.manifest.model_id.clone()),
         }),
     );
     extra.insert(
         "held_out".into(),
-        serde_json::json!({ "psnr_db": val_psnr.clone(), "codebook_usage": usage }),
+        serde_json::json!({
+            "psnr_db": val_psnr.clone(),
+            "codebook_usage": usage,
+            "init_model_psnr_db": before.clone(),
+        }),
     );
     let manifest = write_manifest(&args.model_out, model, encoder_file, architecture, extra)?;
     Ok(TrainCodecReport {
@@ -214,7 +250,9 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         val_images: val_set.len(),
         iterations: cfg.iterations,
         seconds,
-        val_psnr_db: val_psnr.into(),
+        val_psnr_db: val_psnr,
         codebook_usage: usage,
+        init_model_id: init.as_ref().map(|m| m.manifest.model_id.clone()),
+        init_val_psnr_db: before,
     })
 }

@@ -335,6 +335,7 @@ impl RunWorker {
             status: pb::AckStatus::Ok as i32,
             detail: String::new(),
             decode_us: 0,
+            keyframe_request: false,
         };
         // Bounded by the session's frame size: a message no codec could produce for
         // it is refused before it reaches a decoder.
@@ -376,7 +377,11 @@ impl RunWorker {
                 self.retry_from = None;
             }
         }
-        match self.decode_align_record(job, received) {
+        let result = self.decode_align_record(job, received);
+        if let Some((_, decoder)) = &mut self.decoder {
+            ack.keyframe_request = decoder.take_keyframe_request();
+        }
+        match result {
             Ok(decode_us) => {
                 ack.decode_us = decode_us;
                 self.view.counts.received.fetch_add(1, Ordering::Relaxed);
@@ -422,7 +427,9 @@ impl RunWorker {
 
     fn decode_align_record(&mut self, job: &Job, received: Instant) -> CloudResult<u32> {
         let decoder = match &mut self.decoder {
-            Some((format, decoder)) if Arc::ptr_eq(format, &job.format) => decoder,
+            // A reconnecting edge's next session keeps the run's decoder, and
+            // with it an H.264 stream's reference chain.
+            Some((format, decoder)) if format.same_as(&job.format) => decoder,
             slot => {
                 &mut slot
                     .insert((

@@ -14,7 +14,8 @@ use semlink_rgbd::tum::TumDump;
 use super::localize::{spawn, LocalizerInput};
 use super::mapping::{spawn_mapping, spawn_segmentation, MappingResult, PoseSource, SegmentInput};
 use super::replay::{
-    frame_bar, percentile, spawn_paced_decoder, ColourPath, LearnedArgs, Pace, Speed, TrackCodec,
+    frame_bar, percentile, spawn_paced_decoder, ColourPath, H264Args, LearnedArgs, Pace, Speed,
+    TrackCodec,
 };
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
@@ -48,6 +49,8 @@ pub struct MapArgs {
     pub jpeg_quality: u8,
     #[command(flatten)]
     pub learned: LearnedArgs,
+    #[command(flatten)]
+    pub h264: H264Args,
     /// `recorded`: frames arrive at the recorded rate, as from a live robot, so the update
     /// time is what a robot sees; `fast`: as fast as the threads go (queueing included).
     #[arg(long, value_enum, default_value = "recorded")]
@@ -205,7 +208,7 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     let not_segmented = Arc::new(AtomicUsize::new(0));
     let skipped = Arc::clone(&not_segmented);
     let pace = args.pace;
-    let colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned)?;
+    let colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned, &args.h264)?;
     let decoder = spawn_paced_decoder(
         dump,
         colour,

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::color::{ColorCodec, H264Codec, H264Settings, JpegCodec};
 use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
@@ -22,6 +22,29 @@ pub enum TrackCodec {
     /// The learned codec: the model's edge half (ONNX, tract), the packed codeword
     /// grid, its decoder (libtorch) at `--snr-db`.
     Learned,
+    /// H.264 (OpenH264) at `--h264-qp`, the replayed frames coded as one stream.
+    H264,
+}
+
+/// H.264's settings for `--codec h264`.
+#[derive(Debug, Clone, Copy, PartialEq, clap::Args)]
+pub struct H264Args {
+    /// H.264 quantizer, 0 (best) ..= 51 (smallest).
+    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_QP)]
+    pub h264_qp: u8,
+    /// H.264: a keyframe every this many frames.
+    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    pub keyframe_interval: u32,
+}
+
+impl Default for H264Args {
+    fn default() -> Self {
+        let s = H264Settings::default();
+        Self {
+            h264_qp: s.qp,
+            keyframe_interval: s.keyframe_interval,
+        }
+    }
 }
 
 /// The learned codec's settings for `--codec learned`.
@@ -60,6 +83,7 @@ enum Round {
     Raw,
     Jpeg(JpegCodec),
     Learned(Box<LearnedRoundTrip>),
+    H264(Box<H264Codec>),
 }
 
 /// The colour round trip of one codec.
@@ -68,7 +92,12 @@ pub struct ColourPath {
 }
 
 impl ColourPath {
-    pub fn new(codec: TrackCodec, jpeg_quality: u8, learned: &LearnedArgs) -> CloudResult<Self> {
+    pub fn new(
+        codec: TrackCodec,
+        jpeg_quality: u8,
+        learned: &LearnedArgs,
+        h264: &H264Args,
+    ) -> CloudResult<Self> {
         let round = match codec {
             TrackCodec::Raw => Round::Raw,
             TrackCodec::Jpeg => Round::Jpeg(
@@ -80,6 +109,13 @@ impl ColourPath {
                 tracing::info!(model = %rt.model().model_id, dir = %dir.display(), snr_db = learned.snr_db, "learned colour round trip");
                 Round::Learned(Box::new(rt))
             }
+            TrackCodec::H264 => Round::H264(Box::new(
+                H264Codec::new(H264Settings {
+                    qp: h264.h264_qp,
+                    keyframe_interval: h264.keyframe_interval,
+                })
+                .map_err(|e| CloudError::Internal(e.to_string()))?,
+            )),
         };
         Ok(Self { round })
     }
@@ -87,18 +123,22 @@ impl ColourPath {
     pub fn apply(&mut self, frame: &mut RgbdFrame) -> CloudResult<()> {
         match &mut self.round {
             Round::Raw => {}
-            Round::Jpeg(codec) => {
-                let payload = codec
-                    .encode(&frame.rgb)
-                    .map_err(|e| CloudError::Internal(e.to_string()))?;
-                frame.rgb = codec
-                    .decode(&payload)
-                    .map_err(|e| CloudError::Internal(e.to_string()))?;
-            }
+            Round::Jpeg(codec) => round_trip(codec, frame)?,
+            Round::H264(codec) => round_trip(codec.as_mut(), frame)?,
             Round::Learned(rt) => frame.rgb = rt.apply(&frame.rgb)?,
         }
         Ok(())
     }
+}
+
+fn round_trip(codec: &mut dyn ColorCodec, frame: &mut RgbdFrame) -> CloudResult<()> {
+    let payload = codec
+        .encode(&frame.rgb)
+        .map_err(|e| CloudError::Internal(e.to_string()))?;
+    frame.rgb = codec
+        .decode(&payload)
+        .map_err(|e| CloudError::Internal(e.to_string()))?;
+    Ok(())
 }
 
 /// How fast a dump is replayed.

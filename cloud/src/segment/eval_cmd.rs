@@ -8,7 +8,9 @@ use semlink_nn::segment::{ConfusionMatrix, SegmentationReport};
 use semlink_rgbd::tum::TumDump;
 
 use super::SegmenterChoice;
-use crate::pipeline::replay::{frame_bar, percentile, ColourPath, LearnedArgs, TrackCodec};
+use crate::pipeline::replay::{
+    frame_bar, percentile, ColourPath, H264Args, LearnedArgs, TrackCodec,
+};
 use crate::{CloudError, CloudResult};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -24,6 +26,8 @@ pub struct EvalSegArgs {
     pub jpeg_quality: u8,
     #[command(flatten)]
     pub learned: LearnedArgs,
+    #[command(flatten)]
+    pub h264: H264Args,
     #[arg(long)]
     pub json: bool,
 }
@@ -44,7 +48,7 @@ pub fn eval_seg(args: &EvalSegArgs, progress: bool) -> CloudResult<EvalSegReport
         let dump = TumDump::open(dir)?;
         let labels = label_index(dir)?;
         let scale = dump.intrinsics().map_or(5000.0, |k| k.depth_scale as f32);
-        let mut colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned)?;
+        let mut colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned, &args.h264)?;
         let bar = frame_bar(progress, dump.len(), "segmented");
         for i in 0..dump.len() {
             let mut frame = dump.load(i)?;

@@ -10,11 +10,11 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use image::imageops;
 use prost::Message;
-use semlink_fuzz::depth_seed;
+use semlink_fuzz::{depth_seed, h264_seed};
 use semlink_proto::codewords::CodewordGrid;
 use semlink_proto::pb::{self, uplink_message};
 use semlink_proto::Intrinsics;
-use semlink_rgbd::color::{ColorCodec, JpegCodec};
+use semlink_rgbd::color::{ColorCodec, H264Codec, H264Settings, JpegCodec};
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::DepthImage;
@@ -68,6 +68,19 @@ fn main() -> Result<()> {
             let rgb = imageops::crop_imm(&f.rgb, x, y, cw, ch).to_image();
             let color = jpeg.encode(&rgb)?;
             write(&args.out, "jpeg", &format!("f{i}-{j}-q50.jpg"), &color.data)?;
+            // A keyframe and the P frames after it, of the crop panning by a pixel.
+            let mut h264 = H264Codec::new(H264Settings {
+                qp: 30,
+                keyframe_interval: 30,
+            })?;
+            let units = (0..3)
+                .map(|k| {
+                    let moved = imageops::crop_imm(&f.rgb, x + k, y, cw, ch).to_image();
+                    h264.encode(&moved).map(|p| p.data)
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let seed = h264_seed((cw / 16) as u8, (ch / 16) as u8, &units);
+            write(&args.out, "h264", &format!("f{i}-{j}-qp30"), &seed)?;
 
             // A whole frame as the edge sends it: JPEG colour, palette-rc depth.
             let frame = pb::Frame {

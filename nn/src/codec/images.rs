@@ -28,11 +28,16 @@ fn is_image(p: &Path) -> bool {
     )
 }
 
-/// Image files under `dir`, sorted, recursively.
+/// Image files under `dir`, sorted, recursively. A TUM-layout dump (a run the
+/// cloud recorded: `rgb.txt` beside `rgb/` and `depth/`) gives its colour
+/// frames only, never its 16-bit depth PNGs.
 pub fn image_files(dir: &Path) -> NnResult<Vec<PathBuf>> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
+    while let Some(mut d) = stack.pop() {
+        if d.join("rgb.txt").is_file() && d.join("rgb").is_dir() {
+            d = d.join("rgb");
+        }
         let entries = std::fs::read_dir(&d).map_err(|e| NnError::io(&d, e))?;
         for e in entries {
             let p = e.map_err(|e| NnError::io(&d, e))?.path();
@@ -98,5 +103,26 @@ impl ImageSet {
             images,
             files: kept,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recorded_run_gives_its_colour_frames_not_its_depth() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let run = tmp.path().join("robot/run-1");
+        for sub in ["rgb", "depth"] {
+            std::fs::create_dir_all(run.join(sub)).expect("mkdir");
+            std::fs::write(run.join(sub).join("1.png"), b"png").expect("write");
+        }
+        std::fs::write(run.join("rgb.txt"), "1 rgb/1.png\n").expect("write");
+        let photos = tmp.path().join("photos");
+        std::fs::create_dir_all(&photos).expect("mkdir");
+        std::fs::write(photos.join("a.jpg"), b"jpg").expect("write");
+        let files = image_files(tmp.path()).expect("files");
+        assert_eq!(files, vec![photos.join("a.jpg"), run.join("rgb/1.png")]);
     }
 }

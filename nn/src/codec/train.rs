@@ -29,6 +29,9 @@ pub struct CodecTrainConfig {
     pub snr_range_db: [f64; 2],
     pub eval_every: usize,
     pub seed: u64,
+    /// Start from these weights (a model's `weights.safetensors`, of the same
+    /// architecture) instead of random ones: fine-tuning to a scene.
+    pub init_weights: Option<std::path::PathBuf>,
 }
 
 impl Default for CodecTrainConfig {
@@ -43,6 +46,7 @@ impl Default for CodecTrainConfig {
             snr_range_db: [0.0, 20.0],
             eval_every: 250,
             seed: 1,
+            init_weights: None,
         }
     }
 }
@@ -137,6 +141,9 @@ pub fn train(
         let state: CodecCheckpoint = load_checkpoint(&mut vs, out)?;
         start = state.iteration;
         tracing::info!(iteration = start, "resumed from {}", out.display());
+    } else if let Some(init) = &cfg.init_weights {
+        vs.load(init).map_err(|e| NnError::torch(init, e))?;
+        tracing::info!("starting from {}", init.display());
     }
     let mut opt = tch::nn::Adam::default().build(&vs, cfg.learning_rate)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed.wrapping_add(start as u64));
@@ -310,5 +317,49 @@ mod tests {
             let (_, _, more) = train(&set, &set, &longer, dir.path(), true, &bar).expect("resume");
             assert_eq!(more.first().map(|p| p.iteration), Some(40));
         }
+    }
+
+    #[test]
+    fn fine_tuning_starts_from_the_given_weights() {
+        let set = tiny_set();
+        let bar = indicatif::ProgressBar::hidden();
+        let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().expect("tmp")).collect();
+        let cfg = tiny(CodecKind::Semantic);
+        let (trained, _, _) = train(&set, &set, &cfg, dirs[0].path(), false, &bar).expect("train");
+        let weights = dirs[0].path().join("init.safetensors");
+        trained.save(&weights).expect("save");
+        // One small step from the given weights, and one from random ones.
+        let step = |init: Option<std::path::PathBuf>, dir: &Path| {
+            let c = CodecTrainConfig {
+                iterations: 1,
+                eval_every: 1,
+                learning_rate: 1e-6,
+                init_weights: init,
+                seed: 99,
+                ..tiny(CodecKind::Semantic)
+            };
+            train(&set, &set, &c, dir, false, &bar).expect("train").0
+        };
+        let (tuned, fresh) = (
+            step(Some(weights), dirs[1].path()),
+            step(None, dirs[2].path()),
+        );
+        let distance = |vs: &tch::nn::VarStore| -> f64 {
+            let theirs = trained.variables();
+            vs.variables()
+                .iter()
+                .map(|(name, t)| {
+                    (t - &theirs[name])
+                        .abs()
+                        .sum(Kind::Double)
+                        .double_value(&[])
+                })
+                .sum()
+        };
+        let (near, far) = (distance(&tuned), distance(&fresh));
+        assert!(
+            near < far / 20.0,
+            "from the weights {near}, from scratch {far}"
+        );
     }
 }

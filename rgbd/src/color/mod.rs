@@ -2,9 +2,11 @@
 //!
 //! The learned semantic codec plugs into the same [`ColorCodec`] trait.
 
+pub mod h264;
 mod jpeg;
 mod raw;
 
+pub use h264::{H264Codec, H264Decoder, H264Settings};
 pub use jpeg::{decode_jpeg, JpegCodec};
 pub use raw::RawColorCodec;
 
@@ -26,4 +28,8 @@ pub trait ColorCodec: Send {
     fn encode(&mut self, rgb: &RgbImage) -> RgbdResult<ColorPayload>;
 
     fn decode(&mut self, payload: &ColorPayload) -> RgbdResult<RgbImage>;
+
+    /// Makes the next frame decodable on its own (an inter-coded codec's
+    /// keyframe); intra-only codecs already are.
+    fn request_keyframe(&mut self) {}
 }
