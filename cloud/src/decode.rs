@@ -171,7 +171,20 @@ impl FrameDecoder {
                 }
                 let img = match &mut self.color {
                     ColourDecoder::Classical(codec) => codec.decode(c)?,
-                    ColourDecoder::Learned(dec) => dec.decode_at(c, header.snr_db)?,
+                    ColourDecoder::Learned(dec) => {
+                        match dec.decode_at(c, header.snr_db, header.sequence) {
+                            Ok(img) => {
+                                self.keyframe_asked_at = None;
+                                img
+                            }
+                            Err(e) => {
+                                if matches!(e, CloudError::ReferenceLost(_)) {
+                                    self.note_colour_lost(header.sequence);
+                                }
+                                return Err(e);
+                            }
+                        }
+                    }
                     ColourDecoder::H264(dec) => match dec.decode(&c.data, header.sequence) {
                         Ok(img) => {
                             self.keyframe_asked_at = None;
@@ -179,7 +192,7 @@ impl FrameDecoder {
                         }
                         Err(e) => {
                             self.note_colour_lost(header.sequence);
-                            return Err(CloudError::MalformedFrame(format!("H.264: {e}")));
+                            return Err(CloudError::ReferenceLost(format!("H.264: {e}")));
                         }
                     },
                 };

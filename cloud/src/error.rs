@@ -13,6 +13,10 @@ pub enum CloudError {
     Unsupported(String),
     #[error("malformed frame: {0}")]
     MalformedFrame(String),
+    /// An inter-coded frame whose reference (the frame before) was not decoded:
+    /// refused like a malformed one, and the edge is asked for a keyframe.
+    #[error("reference lost: {0}")]
+    ReferenceLost(String),
     #[error(transparent)]
     Rgbd(#[from] semlink_rgbd::RgbdError),
     #[error(transparent)]
@@ -46,9 +50,10 @@ impl From<CloudError> for Status {
         match e {
             CloudError::Unauthenticated => Status::unauthenticated(msg),
             CloudError::PermissionDenied(_) => Status::permission_denied(msg),
-            CloudError::BadHello(_) | CloudError::MalformedFrame(_) | CloudError::Proto(_) => {
-                Status::invalid_argument(msg)
-            }
+            CloudError::BadHello(_)
+            | CloudError::MalformedFrame(_)
+            | CloudError::ReferenceLost(_)
+            | CloudError::Proto(_) => Status::invalid_argument(msg),
             CloudError::Unsupported(_) => Status::failed_precondition(msg),
             CloudError::Rgbd(_) => Status::invalid_argument(msg),
             CloudError::ResourceExhausted(_) => Status::resource_exhausted(msg),

@@ -180,10 +180,8 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
         make_color_codec(&ColorSettings {
             choice: encode_cfg.codec,
             jpeg_quality: encode_cfg.jpeg_quality,
-            h264: semlink_rgbd::color::H264Settings {
-                qp: encode_cfg.h264_qp,
-                keyframe_interval: encode_cfg.keyframe_interval,
-            },
+            h264_qp: encode_cfg.h264_qp,
+            keyframe_interval: encode_cfg.keyframe_interval,
             width: w,
             height: h,
             snr_db: encode_cfg.snr_db,

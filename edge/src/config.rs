@@ -64,7 +64,8 @@ pub struct EncodeConfig {
     pub jpeg_quality: u8,
     /// H.264's quantizer, 0 (best) ..= 51 (smallest).
     pub h264_qp: u8,
-    /// H.264: a keyframe every this many frames (0: only when the cloud asks).
+    /// H.264 and the learned codec's grids: a keyframe every this many frames
+    /// (0: only the first and when the cloud asks).
     pub keyframe_interval: u32,
     pub depth_codec: String,
     pub snr_db: f32,

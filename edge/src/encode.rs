@@ -5,6 +5,7 @@ use std::time::Instant;
 use semlink_proto::pb;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::color::{ColorCodec, H264Codec, H264Settings, JpegCodec, RawColorCodec};
+
 use semlink_rgbd::depth::DepthCodecKind;
 use semlink_rgbd::RgbdFrame;
 
@@ -28,7 +29,9 @@ pub enum ColorChoice {
 pub struct ColorSettings<'a> {
     pub choice: ColorChoice,
     pub jpeg_quality: u8,
-    pub h264: H264Settings,
+    pub h264_qp: u8,
+    /// Inter-coded codecs (H.264, the learned codec's grids): a keyframe every this many frames.
+    pub keyframe_interval: u32,
     pub width: u32,
     pub height: u32,
     /// Channel SNR the learned codec encodes for.
@@ -44,14 +47,20 @@ pub fn make_color_codec(s: &ColorSettings<'_>) -> EdgeResult<Box<dyn ColorCodec>
             width: s.width,
             height: s.height,
         }),
-        ColorChoice::H264 => Box::new(H264Codec::new(s.h264)?),
+        ColorChoice::H264 => Box::new(H264Codec::new(H264Settings {
+            qp: s.h264_qp,
+            keyframe_interval: s.keyframe_interval,
+        })?),
         ColorChoice::Learned => {
             let model = s.model.ok_or_else(|| {
                 EdgeError::Config(
                     "encode.codec = \"learned\" needs an encoder model: set [model] id (or --model)".into(),
                 )
             })?;
-            Box::new(LearnedColorCodec::new(model, s.width, s.height, s.snr_db)?)
+            Box::new(
+                LearnedColorCodec::new(model, s.width, s.height, s.snr_db)?
+                    .with_keyframe_interval(s.keyframe_interval),
+            )
         }
     })
 }
@@ -156,7 +165,8 @@ mod tests {
         let settings = ColorSettings {
             choice: ColorChoice::Learned,
             jpeg_quality: 90,
-            h264: H264Settings::default(),
+            h264_qp: 30,
+            keyframe_interval: 30,
             width: 64,
             height: 48,
             snr_db: 20.0,

@@ -1,6 +1,7 @@
 //! The learned colour codec on the edge: the verified encoder model run by
 //! tract (`semlink-encoder`) turns each frame into VQ codeword indices,
-//! bit-packed as `semlink_proto::codewords` for `COLOR_CODEC_LEARNED_VQ`.
+//! entropy-coded against the previous frame's (`semlink_rgbd::color::codeword_rc`)
+//! for `COLOR_CODEC_LEARNED_VQ`, with an intra grid every keyframe interval.
 //! Its decoder half runs only in the cloud.
 
 use std::path::Path;
@@ -8,6 +9,7 @@ use std::path::Path;
 use image::RgbImage;
 use semlink_encoder::OnnxEncoder;
 use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
+use semlink_rgbd::color::codeword_rc::GridStreamEncoder;
 use semlink_rgbd::color::ColorCodec;
 use semlink_rgbd::{RgbdError, RgbdResult};
 
@@ -18,6 +20,7 @@ pub struct LearnedColorCodec {
     encoder: OnnxEncoder,
     model_id: String,
     snr_db: f32,
+    stream: GridStreamEncoder,
 }
 
 impl LearnedColorCodec {
@@ -54,7 +57,14 @@ impl LearnedColorCodec {
             encoder,
             model_id: model_id.to_string(),
             snr_db,
+            stream: GridStreamEncoder::new(semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL),
         })
+    }
+
+    /// An intra grid every `frames` frames (0: only the first and those asked for).
+    pub fn with_keyframe_interval(mut self, frames: u32) -> Self {
+        self.stream = GridStreamEncoder::new(frames);
+        self
     }
 
     pub fn encoder(&self) -> &OnnxEncoder {
@@ -81,8 +91,12 @@ impl ColorCodec for LearnedColorCodec {
                 })?;
         Ok(ColorPayload {
             codec: ColorCodecId::LearnedVq as i32,
-            data: grid.pack(),
+            data: self.stream.encode(grid),
         })
+    }
+
+    fn request_keyframe(&mut self) {
+        self.stream.request_keyframe();
     }
 
     fn decode(&mut self, _: &ColorPayload) -> RgbdResult<RgbImage> {
@@ -98,10 +112,9 @@ impl ColorCodec for LearnedColorCodec {
 mod tests {
     use super::*;
     use semlink_encoder::synthetic::{synthetic, test_image, SyntheticSpec};
-    use semlink_proto::codewords::CodewordGrid;
 
     #[test]
-    fn encodes_frames_into_packed_codewords() {
+    fn encodes_frames_into_entropy_coded_codewords() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("encoder.onnx");
         let weights = synthetic(&SyntheticSpec::small(true), 9);
@@ -114,8 +127,18 @@ mod tests {
         let rgb = RgbImage::from_raw(64, 48, test_image(64, 48, 3)).expect("image");
         let payload = codec.encode(&rgb).expect("encode");
         assert_eq!(payload.codec, ColorCodecId::LearnedVq as i32);
-        let grid = CodewordGrid::unpack(&payload.data).expect("unpack");
-        assert_eq!((grid.width, grid.height, grid.bits), (4, 3, 6));
+        let mut stream = semlink_rgbd::color::codeword_rc::GridStreamDecoder::default();
+        let grid = stream.decode(&payload.data, (4, 3, 6), 1).expect("decode");
+        // The next frame is coded against this one, and decodes only after it.
+        let next = codec.encode(&rgb).expect("encode");
+        assert_eq!(
+            semlink_rgbd::color::codeword_rc::is_temporal(&next.data),
+            Some(true)
+        );
+        assert_eq!(
+            stream.decode(&next.data, (4, 3, 6), 2).expect("decode"),
+            grid
+        );
         let want = semlink_encoder::reference::encode(&weights, rgb.as_raw(), 64, 48, 15.0)
             .expect("reference");
         assert_eq!(grid, want);

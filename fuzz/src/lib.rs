@@ -11,7 +11,7 @@ use prost::Message;
 use semlink_proto::codewords::CodewordGrid;
 use semlink_proto::pb::{self, uplink_message};
 use semlink_rgbd::color::MAX_PIXELS;
-use semlink_rgbd::color::{decode_jpeg, H264Decoder};
+use semlink_rgbd::color::{codeword_rc, decode_jpeg, H264Decoder};
 use semlink_rgbd::depth::DepthCodecKind;
 
 /// Frame sides the depth target declares, at most: large enough for every
@@ -68,10 +68,31 @@ fn decode_depth(payload: &pb::DepthPayload) {
     }
 }
 
+/// Cells of an entropy-coded grid the codewords target decodes, at most.
+pub const MAX_FUZZ_CELLS: u32 = 4096;
+
 pub fn codewords(data: &[u8]) {
     if let Ok(grid) = CodewordGrid::unpack(data) {
         let again = CodewordGrid::unpack(&grid.pack()).expect("a packed grid unpacks");
         assert_eq!(again, grid);
+    }
+    // The entropy-coded format, at the shape its header claims (when small),
+    // on its own and against a reference grid.
+    if let [_, bits, w0, w1, h0, h1, ..] = *data {
+        let (w, h) = (u16::from_le_bytes([w0, w1]), u16::from_le_bytes([h0, h1]));
+        if u32::from(w) * u32::from(h) > MAX_FUZZ_CELLS {
+            return;
+        }
+        let cells = usize::from(w) * usize::from(h);
+        let reference = CodewordGrid::new(w, h, bits, vec![0; cells]).ok();
+        for previous in [None, reference.as_ref()] {
+            if let Ok(g) = codeword_rc::decode(data, (w, h, bits), previous) {
+                assert!(g.validate().is_ok());
+                let again =
+                    codeword_rc::decode(&codeword_rc::encode(&g, previous), (w, h, bits), previous);
+                assert_eq!(again.as_ref(), Ok(&g));
+            }
+        }
     }
 }
 

@@ -1,6 +1,7 @@
 //! The learned colour codec's payload (`ColorPayload.data` for
 //! `COLOR_CODEC_LEARNED_VQ`): a grid of vector-quantization codeword indices,
-//! bit-packed.
+//! bit-packed. This is format 1; the edge sends format 2, the same grid
+//! entropy-coded (`semlink_rgbd::color::codeword_rc`), and the cloud reads both.
 //!
 //! Layout, all integers little-endian:
 //!

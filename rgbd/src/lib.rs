@@ -9,6 +9,8 @@ pub mod depth;
 pub mod error;
 pub mod frame;
 pub mod quality;
+/// The adaptive binary range coder under palette-rc depth and the entropy-coded codeword grid.
+mod range_coder;
 pub mod stamp;
 pub mod tum;
 

@@ -138,8 +138,59 @@ fn learned_frames_stream_and_arrive_decoded() {
         summary["color_encode_ms_per_frame"]
     );
     assert!(min > 15.0, "PSNR {min:.2} dB");
+    // The grids go entropy-coded against the frame before: fewer bytes than packed.
+    let cells = (640 / model.config("downsample")) * (480 / model.config("downsample"));
+    let bits = i64::from(bits_for(model.config("codebook_size") as usize));
+    let packed = 6 + (cells * bits + 7) / 8;
+    let sent = summary["color_bytes_per_frame"].as_f64().unwrap();
+    assert!(
+        sent < 0.8 * packed as f64,
+        "{sent} bytes per frame, packed {packed}"
+    );
     let sessions = cloud.http_get("/sessions").unwrap();
     assert!(sessions.contains("\"frames_ok\":5"), "{sessions}");
+}
+
+/// A temporal grid whose reference frame never arrived is refused with a
+/// keyframe request; the next intra grid decodes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_grid_without_its_reference_frame_asks_for_a_keyframe() {
+    let Some(model) = shipped_model() else {
+        return;
+    };
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start_with(work.path(), &["--models", path_str(&model.root)]);
+    let id = model.manifest.model_id.clone();
+    let mut stream = semlink_rgbd::color::codeword_rc::GridStreamEncoder::new(0);
+    let mut msgs = vec![up(uplink_message::Msg::Hello(hello(&id, model.sha256())))];
+    for sequence in 1..=4u64 {
+        let mut f = frame(&model, sequence, &id);
+        if sequence == 4 {
+            stream.request_keyframe();
+        }
+        let grid = CodewordGrid::unpack(&f.color.as_ref().unwrap().data).unwrap();
+        f.color.as_mut().unwrap().data = stream.encode(grid);
+        // Frame 2 is lost on the way.
+        if sequence != 2 {
+            msgs.push(up(uplink_message::Msg::Frame(f)));
+        }
+    }
+    let acks = common::grpc::acks_for(&cloud.url(), msgs).await;
+    let status: Vec<(u64, i32, bool)> = acks
+        .iter()
+        .map(|a| (a.sequence, a.status, a.keyframe_request))
+        .collect();
+    let (ok, rejected) = (pb::AckStatus::Ok as i32, pb::AckStatus::Rejected as i32);
+    assert_eq!(
+        status,
+        [(1, ok, false), (3, rejected, true), (4, ok, false)],
+        "{acks:?}"
+    );
+    assert!(
+        acks[1].detail.contains("needs frame 2"),
+        "{}",
+        acks[1].detail
+    );
 }
 
 /// A knowledge-base update: the cloud offers an old and a new model at once; a

@@ -300,6 +300,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     // 2. Rate–distortion without channel noise.
     let mut rd: BTreeMap<String, Vec<RdPoint>> = BTreeMap::new();
     let mut usage = BTreeMap::new();
+    let mut codeword_bytes = BTreeMap::new();
     for m in &methods {
         let c = m.model.details.config;
         let CodecNet::Vq(net) = &m.model.net else {
@@ -308,36 +309,28 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         if c.kind != CodecKind::Semantic {
             continue;
         }
-        let (mut p, mut s, mut bytes) = (0.0, 0.0, 0.0);
+        let (mut p, mut s) = (0.0, 0.0);
         let mut all = Vec::new();
+        let bits = c.index_bits() as u8;
         for (i, rgb) in frames.iter().enumerate() {
             let x = to_tensor(rgb);
             let y = reconstruct(m, &x, 20.0, ChannelPath::Clean, i as i64);
             p += psnr(&y, &x);
             s += ms_ssim(&y, &x);
-            let q = tch::no_grad(|| net.encode(&x, &Tensor::from_slice(&[20.0f32]), false));
-            all.push(q.indices.flatten(0, -1));
-            let (gh, gw) = (q.indices.size()[1], q.indices.size()[2]);
-            let idx: Vec<u16> = Vec::<i64>::try_from(q.indices.flatten(0, -1))
-                .map_err(internal)?
-                .into_iter()
-                .map(|v| v as u16)
-                .collect();
-            let grid = semlink_proto::codewords::CodewordGrid::new(
-                gw as u16,
-                gh as u16,
-                c.index_bits() as u8,
-                idx,
-            )
-            .map_err(internal)?;
-            bytes += grid.pack().len() as f64;
+            let g = super::eval_codewords::grid(net, bits, rgb, 20.0)?;
+            let idx: Vec<i64> = g.indices.iter().map(|&v| i64::from(v)).collect();
+            all.push(Tensor::from_slice(&idx));
         }
         let n = frames.len() as f64;
         usage.insert(m.name.clone(), net.vq.usage(&Tensor::cat(&all, 0)));
+        // The wire's bytes: the grids of the stream, entropy-coded as the edge sends them.
+        let coding = super::eval_codewords::measure(net, bits, &stream, args.keyframe_interval)?;
+        codeword_bytes.insert(m.name.clone(), coding);
+        let bytes = coding.stream_bytes_per_frame;
         rd.entry("ours".into()).or_default().push(RdPoint {
             label: m.name.clone(),
-            bytes_per_frame: bytes / n,
-            bpp: bytes * 8.0 / n / pixels,
+            bytes_per_frame: bytes,
+            bpp: bytes * 8.0 / pixels,
             psnr_db: p / n,
             ms_ssim: s / n,
         });
@@ -475,6 +468,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         encode_ms_640x480,
         time_vs_size: timing,
         codebook_usage: usage,
+        codeword_bytes,
         models: methods
             .iter()
             .map(|m| (m.name.clone(), m.model.manifest.model_id.clone()))

@@ -61,6 +61,9 @@ pub struct EvalReport {
     pub time_vs_size: BTreeMap<String, Vec<Timing>>,
     /// Share of the K codes used on the test frames, per VQ model.
     pub codebook_usage: BTreeMap<String, f64>,
+    /// Our grids' bytes per frame packed, entropy-coded alone, and as a stream
+    /// (the wire's, which `rd` uses), per model.
+    pub codeword_bytes: BTreeMap<String, super::eval_codewords::CodewordBytes>,
     pub models: BTreeMap<String, String>,
     /// Rate–task curves: method → operating points with their ATE and mIoU.
     pub task: BTreeMap<String, Vec<super::eval_task::TaskPoint>>,
@@ -300,6 +303,13 @@ impl EvalReport {
                     ));
                 }
             }
+        }
+        s.push_str("\ncodeword grids, bytes per frame: packed / entropy-coded alone / as a stream (the wire's)\n");
+        for (m, c) in &self.codeword_bytes {
+            s.push_str(&format!(
+                "{m:<22} {:>8.0} {:>8.0} {:>8.0}\n",
+                c.packed_bytes_per_frame, c.intra_bytes_per_frame, c.stream_bytes_per_frame
+            ));
         }
         s.push_str("\ncodebook use on the test frames\n");
         for (m, u) in &self.codebook_usage {

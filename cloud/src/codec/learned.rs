@@ -27,6 +27,7 @@ use semlink_nn::codec::{CodecConfig, CodecKind, CodecNet};
 use semlink_proto::codewords::{bits_for, CodewordGrid};
 use semlink_proto::manifest::{hex_to_bytes, ModelManifest};
 use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
+use semlink_rgbd::color::codeword_rc::{GridStreamDecoder, GridStreamError};
 use semlink_rgbd::color::ColorCodec;
 use semlink_rgbd::{RgbdError, RgbdResult};
 use tch::{Kind, Tensor};
@@ -213,6 +214,10 @@ pub struct LearnedColorDecoder {
     height: u32,
     /// The SNR of the last header seen: what [`ColorCodec::decode`] decodes at.
     snr_db: f32,
+    /// The grids' chain: a temporal grid decodes on top of the frame before.
+    stream: GridStreamDecoder,
+    /// The sequence [`ColorCodec::decode`] gives the next payload (stream order).
+    next_sequence: u64,
 }
 
 impl LearnedColorDecoder {
@@ -222,6 +227,8 @@ impl LearnedColorDecoder {
             width,
             height,
             snr_db: 20.0,
+            stream: GridStreamDecoder::default(),
+            next_sequence: 0,
         }
     }
 
@@ -234,8 +241,14 @@ impl LearnedColorDecoder {
         self.snr_db = snr_db;
     }
 
-    /// Unpacks and decodes one payload for a channel of `snr_db`.
-    pub fn decode_at(&mut self, payload: &ColorPayload, snr_db: f32) -> CloudResult<RgbImage> {
+    /// Decodes frame `sequence`'s payload for a channel of `snr_db`; a temporal
+    /// grid whose reference frame was not decoded is [`CloudError::ReferenceLost`].
+    pub fn decode_at(
+        &mut self,
+        payload: &ColorPayload,
+        snr_db: f32,
+        sequence: u64,
+    ) -> CloudResult<RgbImage> {
         if payload.codec != ColorCodecId::LearnedVq as i32 {
             return Err(CloudError::MalformedFrame(format!(
                 "colour codec {} given to the learned decoder",
@@ -243,8 +256,15 @@ impl LearnedColorDecoder {
             )));
         }
         self.snr_db = snr_db;
-        let grid = CodewordGrid::unpack(&payload.data)
-            .map_err(|e| CloudError::MalformedFrame(format!("learned colour payload: {e}")))?;
+        let (gw, gh) = self.model.grid(self.width, self.height);
+        let expected = (gw, gh, self.model.bits());
+        let grid = self
+            .stream
+            .decode(&payload.data, expected, sequence)
+            .map_err(|e| match e {
+                GridStreamError::ReferenceLost { .. } => CloudError::ReferenceLost(e.to_string()),
+                e => CloudError::MalformedFrame(format!("learned colour payload: {e}")),
+            })?;
         self.model.decode(&grid, snr_db, self.width, self.height)
     }
 }
@@ -269,7 +289,9 @@ impl ColorCodec for LearnedColorDecoder {
 
     fn decode(&mut self, payload: &ColorPayload) -> RgbdResult<RgbImage> {
         let snr_db = self.snr_db;
-        self.decode_at(payload, snr_db)
+        self.next_sequence += 1;
+        let sequence = self.next_sequence;
+        self.decode_at(payload, snr_db, sequence)
             .map_err(|e| RgbdError::ColorCodec {
                 codec: self.name(),
                 why: e.to_string(),

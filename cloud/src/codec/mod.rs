@@ -4,6 +4,7 @@
 //! (`semlink-cloud eval`, [`eval_cmd`]).
 
 pub mod eval_cmd;
+mod eval_codewords;
 mod eval_h264;
 mod eval_report;
 mod eval_task;

@@ -141,6 +141,17 @@ fn main() -> Result<()> {
             &format!("{w}x{h}x{bits}"),
             &grid.pack(),
         )?;
+        // Entropy-coded, alone and against a reference of zeros (what the target uses).
+        let zeros = CodewordGrid::new(w, h, bits, vec![0; n])?;
+        for (name, previous) in [("rc", None), ("rc-temporal", Some(&zeros))] {
+            let data = semlink_rgbd::color::codeword_rc::encode(&grid, previous);
+            write(
+                &args.out,
+                "codewords",
+                &format!("{w}x{h}x{bits}-{name}"),
+                &data,
+            )?;
+        }
     }
     println!("seeds written to {}", args.out.display());
     Ok(())

@@ -7,7 +7,6 @@
 //! - [`DepthCodecKind::Png`] and [`DepthCodecKind::Raw`]: references.
 
 pub mod palette_rc;
-mod range_coder;
 mod raw_png;
 pub mod rvl;
 

@@ -14,7 +14,7 @@
 //! range-coded mask and residuals. Still lossless for any u16 image: a frame
 //! with many distinct values just gets a bigger palette.
 
-use super::range_coder::{Bit, Decoder, Encoder, GammaModel};
+use crate::range_coder::{Bit, Decoder, Encoder, GammaModel};
 use crate::{RgbdError, RgbdResult};
 
 const VERSION: u8 = 1;

@@ -1,13 +1,14 @@
 //! Both halves of the learned codec in one process, as an edge and the cloud would run
-//! them: the edge half (the model's `encoder.onnx` in tract, as on the robot) → packed
-//! codeword grid → unpacked → the cloud half (libtorch). For offline replays.
+//! them: the edge half (the model's `encoder.onnx` in tract, as on the robot) → the
+//! entropy-coded grid stream → decoded → the cloud half (libtorch). For offline
+//! replays, which take frames in stream order.
 
 use std::path::Path;
 use std::sync::Arc;
 
 use image::RgbImage;
 use semlink_encoder::runner::OnnxEncoder;
-use semlink_proto::codewords::CodewordGrid;
+use semlink_rgbd::color::codeword_rc::{GridStreamDecoder, GridStreamEncoder};
 
 use super::LearnedModel;
 use crate::{CloudError, CloudResult};
@@ -20,6 +21,9 @@ pub struct LearnedRoundTrip {
     encoder: Option<OnnxEncoder>,
     /// Bytes of the last payload (`ColorPayload.data`).
     last_payload_bytes: usize,
+    /// The edge's and the cloud's ends of the grid stream.
+    stream: (GridStreamEncoder, GridStreamDecoder),
+    frames: u64,
 }
 
 impl LearnedRoundTrip {
@@ -42,6 +46,11 @@ impl LearnedRoundTrip {
             snr_db,
             encoder: None,
             last_payload_bytes: 0,
+            stream: (
+                GridStreamEncoder::new(semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL),
+                GridStreamDecoder::default(),
+            ),
+            frames: 0,
         })
     }
 
@@ -82,22 +91,27 @@ impl LearnedRoundTrip {
             .ok_or_else(|| CloudError::Internal("no edge encoder".into()))
     }
 
-    /// The edge's payload for a frame: the packed codeword grid.
+    /// The edge's payload for the next frame of the stream.
     pub fn encode(&mut self, rgb: &RgbImage) -> CloudResult<Vec<u8>> {
         let snr_db = self.snr_db;
         let grid = self
             .encoder(rgb.width(), rgb.height())?
             .encode_image(rgb, snr_db)
             .map_err(|e| CloudError::Internal(format!("encoding a frame: {e}")))?;
-        Ok(grid.pack())
+        Ok(self.stream.0.encode(grid))
     }
 
-    /// A frame as the cloud receives it from an edge of this model.
+    /// The next frame of the stream as the cloud receives it from an edge of this model.
     pub fn apply(&mut self, rgb: &RgbImage) -> CloudResult<RgbImage> {
         let payload = self.encode(rgb)?;
         self.last_payload_bytes = payload.len();
-        let grid = CodewordGrid::unpack(&payload)
-            .map_err(|e| CloudError::Internal(format!("unpacking our own payload: {e}")))?;
+        self.frames += 1;
+        let (gw, gh) = self.model.grid(rgb.width(), rgb.height());
+        let grid = self
+            .stream
+            .1
+            .decode(&payload, (gw, gh, self.model.bits()), self.frames)
+            .map_err(|e| CloudError::Internal(format!("decoding our own payload: {e}")))?;
         self.model
             .decode(&grid, self.snr_db, rgb.width(), rgb.height())
     }

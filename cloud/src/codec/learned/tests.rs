@@ -56,15 +56,15 @@ fn decodes_grids_at_the_frame_snr_and_refuses_bad_ones() {
     let grid = CodewordGrid::new(4, 3, 6, indices.clone()).unwrap();
 
     let mut dec = LearnedColorDecoder::new(Arc::clone(&model), 64, 48);
-    let a = dec.decode_at(&payload(&grid), 20.0).unwrap();
+    let a = dec.decode_at(&payload(&grid), 20.0, 1).unwrap();
     assert_eq!(a.dimensions(), (64, 48));
     assert_eq!(
-        dec.decode_at(&payload(&grid), 20.0).unwrap(),
+        dec.decode_at(&payload(&grid), 20.0, 1).unwrap(),
         a,
         "deterministic"
     );
     assert_ne!(
-        dec.decode_at(&payload(&grid), 0.0).unwrap(),
+        dec.decode_at(&payload(&grid), 0.0, 1).unwrap(),
         a,
         "SNR attention"
     );
@@ -81,14 +81,15 @@ fn decodes_grids_at_the_frame_snr_and_refuses_bad_ones() {
     let b = CodewordGrid::new(4, 3, 6, beyond).unwrap();
     let w = CodewordGrid::new(4, 3, 6, wrapped).unwrap();
     assert_eq!(
-        dec.decode_at(&payload(&b), 20.0).unwrap(),
-        dec.decode_at(&payload(&w), 20.0).unwrap()
+        dec.decode_at(&payload(&b), 20.0, 1).unwrap(),
+        dec.decode_at(&payload(&w), 20.0, 1).unwrap()
     );
 
     let err = dec
         .decode_at(
             &payload(&CodewordGrid::new(5, 3, 6, vec![0; 15]).unwrap()),
             20.0,
+            1,
         )
         .unwrap_err();
     assert!(
@@ -99,17 +100,28 @@ fn decodes_grids_at_the_frame_snr_and_refuses_bad_ones() {
         .decode_at(
             &payload(&CodewordGrid::new(4, 3, 7, vec![0; 12]).unwrap()),
             20.0,
+            1,
         )
         .unwrap_err();
     assert!(err.to_string().contains("7 bits"), "{err}");
-    let err = dec.decode_at(&payload(&grid), f32::NAN).unwrap_err();
+    let err = dec.decode_at(&payload(&grid), f32::NAN, 1).unwrap_err();
     assert!(err.to_string().contains("SNR"), "{err}");
     let mut truncated = payload(&grid);
     truncated.data.pop();
-    let err = dec.decode_at(&truncated, 20.0).unwrap_err();
+    let err = dec.decode_at(&truncated, 20.0, 1).unwrap_err();
     assert!(matches!(err, CloudError::MalformedFrame(_)), "{err}");
     let err = dec.decode(&ColorPayload::default()).unwrap_err();
     assert!(err.to_string().contains(&id), "{err}");
+    // Entropy-coded grids: a temporal one decodes after its reference frame only.
+    let mut stream = semlink_rgbd::color::codeword_rc::GridStreamEncoder::new(30);
+    let (first, second) = (stream.encode(grid.clone()), stream.encode(b.clone()));
+    let coded = |data: Vec<u8>| ColorPayload {
+        codec: ColorCodecId::LearnedVq as i32,
+        data,
+    };
+    assert_eq!(dec.decode_at(&coded(first), 20.0, 7).unwrap(), a);
+    let lost = dec.decode_at(&coded(second.clone()), 20.0, 9).unwrap_err();
+    assert!(matches!(lost, CloudError::ReferenceLost(_)), "{lost}");
     let err = dec.encode(&RgbImage::new(64, 48)).unwrap_err();
     assert!(err.to_string().contains("decodes only"), "{err}");
 }
@@ -178,8 +190,17 @@ fn round_trip_runs_the_onnx_edge_half_then_the_decoder() {
     let rgb = RgbImage::from_raw(64, 48, test_image(64, 48, 3)).unwrap();
     let back = rt.apply(&rgb).unwrap();
     assert_eq!(back.dimensions(), (64, 48));
-    // 6-byte header + 4x3 indices of 6 bits.
-    assert_eq!(rt.last_payload_bytes(), 6 + 9);
+    // A 7-byte header and the range coder's bytes: at most the 9 of 4x3 packed
+    // 6-bit indices, plus its 5-byte flush.
+    let bytes = rt.last_payload_bytes();
+    assert!((8..=7 + 9 + 5).contains(&bytes), "{bytes}");
+    // The same frame again: coded against the first, a few bytes.
+    assert_eq!(rt.apply(&rgb).unwrap(), back);
+    assert!(
+        rt.last_payload_bytes() <= bytes,
+        "{}",
+        rt.last_payload_bytes()
+    );
     // Another frame size plans the encoder again.
     let small = RgbImage::from_raw(32, 32, test_image(32, 32, 1)).unwrap();
     assert_eq!(rt.apply(&small).unwrap().dimensions(), (32, 32));
