@@ -71,35 +71,43 @@ fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
     let work = tempfile::tempdir().expect("tempdir");
     let mut cloud = Cloud::start(work.path());
     let token = token_file(work.path());
-    let out = under_qemu(
-        &qemu,
-        &bin,
-        &[
-            "stream",
-            "--dump",
-            fixture().to_str().expect("utf-8"),
-            "--cloud",
-            &cloud.url(),
-            "--token-file",
-            token.to_str().expect("utf-8"),
-            "--pace",
-            "fast",
-            "--robot-id",
-            "tx2",
-            "--run-id",
-            "64",
-            "--json",
-        ],
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "aarch64 edge failed: {}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary JSON");
-    assert_eq!(s["frames_acked"], 5, "{s}");
-    assert_eq!(s["frames_rejected"], 0, "{s}");
+    // The agent under qemu streams the fixture with `codec` as run `run_id`:
+    // every frame acknowledged, none rejected.
+    let url = cloud.url();
+    let stream = |codec: &str, run_id: &str| {
+        let out = under_qemu(
+            &qemu,
+            &bin,
+            &[
+                "stream",
+                "--dump",
+                fixture().to_str().expect("utf-8"),
+                "--cloud",
+                &url,
+                "--token-file",
+                token.to_str().expect("utf-8"),
+                "--codec",
+                codec,
+                "--pace",
+                "fast",
+                "--robot-id",
+                "tx2",
+                "--run-id",
+                run_id,
+                "--json",
+            ],
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "aarch64 edge with {codec} failed: {}\n{stdout}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary JSON");
+        assert_eq!(s["frames_acked"], 5, "{codec}: {s}");
+        assert_eq!(s["frames_rejected"], 0, "{codec}: {s}");
+    };
+    stream("jpeg", "64");
     cloud.assert_alive();
     // What the robot sent is what the cloud wrote, depth bit-exact.
     let written =
@@ -114,37 +122,7 @@ fn static_aarch64_edge_streams_to_a_local_cloud_under_qemu() {
         assert_eq!(a.depth, b.depth, "frame {i}");
     }
     // H.264 colour (OpenH264 is C++: the static musl build links libstdc++ too).
-    let h264 = under_qemu(
-        &qemu,
-        &bin,
-        &[
-            "stream",
-            "--dump",
-            fixture().to_str().expect("utf-8"),
-            "--cloud",
-            &cloud.url(),
-            "--token-file",
-            token.to_str().expect("utf-8"),
-            "--codec",
-            "h264",
-            "--pace",
-            "fast",
-            "--robot-id",
-            "tx2",
-            "--run-id",
-            "65",
-            "--json",
-        ],
-    );
-    let stdout = String::from_utf8_lossy(&h264.stdout);
-    assert!(
-        h264.status.success(),
-        "aarch64 edge with H.264 failed: {}\n{stdout}",
-        String::from_utf8_lossy(&h264.stderr)
-    );
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary JSON");
-    assert_eq!(s["frames_acked"], 5, "{s}");
-    assert_eq!(s["frames_rejected"], 0, "{s}");
+    stream("h264", "65");
     let written =
         semlink_rgbd::tum::TumDump::open(cloud.out.join("tx2/run-65")).expect("cloud dump");
     assert_eq!(written.len(), sent.len());

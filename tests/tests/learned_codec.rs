@@ -85,29 +85,8 @@ fn learned_frames_stream_and_arrive_decoded() {
     let work = tempfile::tempdir().unwrap();
     let cloud = Cloud::start_with(work.path(), &["--models", path_str(&model.root)]);
     let source = TumDump::open(fixture()).unwrap();
-    let cache = work.path().join("edge-models");
-    let out = edge(&[
-        "stream",
-        "--dump",
-        path_str(&fixture()),
-        "--cloud",
-        &cloud.url(),
-        "--token-file",
-        path_str(&token_file(work.path())),
-        "--codec",
-        "learned",
-        "--model",
-        &model.manifest.model_id,
-        "--model-cache",
-        path_str(&cache),
-        "--snr-db",
-        "20",
-        "--pace",
-        "fast",
-        "--run-id",
-        "1",
-        "--json",
-    ]);
+    let token = token_file(work.path());
+    let out = stream_learned(&cloud, work.path(), &token, "robot", &model, "fast");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "edge failed: {stderr}");
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
@@ -207,29 +186,7 @@ fn robots_on_an_old_and_a_new_model_are_decoded_side_by_side() {
     let cloud = Cloud::start_with(work.path(), &["--models", path_str(&old.root)]);
     let token = token_file(work.path());
     let stream = |robot: &str, model: &Model| {
-        let cache = work.path().join(format!("cache-{robot}"));
-        edge(&[
-            "stream",
-            "--dump",
-            path_str(&fixture()),
-            "--cloud",
-            &cloud.url(),
-            "--token-file",
-            path_str(&token),
-            "--codec",
-            "learned",
-            "--model",
-            &model.manifest.model_id,
-            "--model-cache",
-            path_str(&cache),
-            "--robot-id",
-            robot,
-            "--pace",
-            "recorded",
-            "--run-id",
-            "1",
-            "--json",
-        ])
+        stream_learned(&cloud, work.path(), &token, robot, model, "recorded")
     };
     let (a, b) = std::thread::scope(|s| {
         let a = s.spawn(|| stream("not-switched", old));
@@ -251,6 +208,43 @@ fn robots_on_an_old_and_a_new_model_are_decoded_side_by_side() {
         println!("{robot} on {}: {p:.2} dB", model.manifest.model_id);
         assert!(p > 15.0, "{robot}: {p:.2} dB");
     }
+}
+
+/// `semlink-edge stream --codec learned` of the fixture as `robot`'s run 1, with the
+/// model fetched from the cloud into a cache of the robot's own.
+fn stream_learned(
+    cloud: &Cloud,
+    work: &Path,
+    token: &Path,
+    robot: &str,
+    model: &Model,
+    pace: &str,
+) -> std::process::Output {
+    let cache = work.join(format!("cache-{robot}"));
+    edge(&[
+        "stream",
+        "--dump",
+        path_str(&fixture()),
+        "--cloud",
+        &cloud.url(),
+        "--token-file",
+        path_str(token),
+        "--codec",
+        "learned",
+        "--model",
+        &model.manifest.model_id,
+        "--model-cache",
+        path_str(&cache),
+        "--snr-db",
+        "20",
+        "--robot-id",
+        robot,
+        "--pace",
+        pace,
+        "--run-id",
+        "1",
+        "--json",
+    ])
 }
 
 fn hello(model_id: &str, sha256: Vec<u8>) -> pb::SessionHello {

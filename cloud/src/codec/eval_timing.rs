@@ -50,11 +50,17 @@ pub(super) fn time_vs_size(
         let rgb = image::imageops::resize(first, w, h, image::imageops::FilterType::Triangle);
         let x = to_tensor(&rgb);
         let snr = Tensor::from_slice(&[10.0f32]);
-        let e2e = |enc: f64, dec: f64, bits: f64| -> BTreeMap<String, f64> {
-            args.links_mbps
+        // One row: encode and decode ms, bits, and end to end at each link rate.
+        let row = |encode_ms: f64, decode_ms: f64, bits: f64| Timing {
+            size: format!("{w}x{h}"),
+            encode_ms,
+            decode_ms,
+            bits,
+            end_to_end_ms: args
+                .links_mbps
                 .iter()
-                .map(|&r| (format!("{r}"), enc + dec + bits / (r * 1e3)))
-                .collect()
+                .map(|&r| (format!("{r}"), encode_ms + decode_ms + bits / (r * 1e3)))
+                .collect(),
         };
         for m in methods.iter().filter(|m| !m.name.contains("-no-attention")) {
             let c = m.model.details.config;
@@ -77,13 +83,7 @@ pub(super) fn time_vs_size(
                         Ok(())
                     })?;
                     let bits = grid.pack().len() as f64 * 8.0;
-                    Timing {
-                        size: format!("{w}x{h}"),
-                        encode_ms: enc,
-                        decode_ms: dec,
-                        bits,
-                        end_to_end_ms: e2e(enc, dec, bits),
-                    }
+                    row(enc, dec, bits)
                 }
                 (CodecNet::DeepJscc(net), _) => {
                     let mut sym = None;
@@ -97,13 +97,7 @@ pub(super) fn time_vs_size(
                         Ok(())
                     })?;
                     let bits = c.channel_uses(w as i64, h as i64) as f64;
-                    Timing {
-                        size: format!("{w}x{h}"),
-                        encode_ms: enc,
-                        decode_ms: dec,
-                        bits,
-                        end_to_end_ms: e2e(enc, dec, bits),
-                    }
+                    row(enc, dec, bits)
                 }
                 _ => continue,
             };
@@ -117,13 +111,10 @@ pub(super) fn time_vs_size(
         })?;
         let dec = time_ms(5, || decode_jpeg(&data).map(|_| ()).map_err(internal))?;
         let bits = data.len() as f64 * 8.0;
-        timing.entry("jpeg-q90".into()).or_default().push(Timing {
-            size: format!("{w}x{h}"),
-            encode_ms: enc,
-            decode_ms: dec,
-            bits,
-            end_to_end_ms: e2e(enc, dec, bits),
-        });
+        timing
+            .entry("jpeg-q90".into())
+            .or_default()
+            .push(row(enc, dec, bits));
         // H.264 takes even sizes only; the default sizes all are.
         if w.is_multiple_of(2) && h.is_multiple_of(2) {
             let run: Vec<RgbImage> = stream
@@ -136,13 +127,7 @@ pub(super) fn time_vs_size(
             timing
                 .entry(format!("h264-qp{}", settings.qp))
                 .or_default()
-                .push(Timing {
-                    size: format!("{w}x{h}"),
-                    encode_ms: enc,
-                    decode_ms: dec,
-                    bits,
-                    end_to_end_ms: e2e(enc, dec, bits),
-                });
+                .push(row(enc, dec, bits));
         }
     }
     Ok(timing)
