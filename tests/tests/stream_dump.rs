@@ -125,9 +125,20 @@ fn bench_json_has_the_documented_keys() {
 /// disk is usable again every frame ends up in the cloud's dump.
 #[test]
 fn a_cloud_that_cannot_store_a_frame_gets_it_again_later() {
+    retried_frames_all_arrive("jpeg", 7);
+}
+
+/// The same with H.264, whose frames decode only in order: the frame decoded,
+/// then not stored, and sent again must not break the chain.
+#[test]
+fn h264_frames_sent_again_after_a_retry_all_arrive() {
+    retried_frames_all_arrive("h264", 8);
+}
+
+fn retried_frames_all_arrive(codec: &str, run_id: u64) {
     let work = tempfile::tempdir().unwrap();
     let cloud = Cloud::start(work.path());
-    let blocker = cloud.out.join("robot/run-7");
+    let blocker = cloud.out.join(format!("robot/run-{run_id}"));
     std::fs::create_dir_all(blocker.parent().unwrap()).unwrap();
     std::fs::write(&blocker, "not a directory").unwrap();
 
@@ -137,9 +148,9 @@ fn a_cloud_that_cannot_store_a_frame_gets_it_again_later() {
         .arg(common::fixture())
         .args(["--cloud", &cloud.url(), "--token-file"])
         .arg(&token)
-        .args([
-            "--codec", "jpeg", "--pace", "fast", "--run-id", "7", "--json",
-        ])
+        .args(["--codec", codec, "--pace", "fast", "--run-id"])
+        .arg(run_id.to_string())
+        .arg("--json")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

@@ -364,6 +364,13 @@ impl GridStreamDecoder {
         sequence: u64,
     ) -> Result<CodewordGrid, GridStreamError> {
         let previous = self.previous.take();
+        // The frame just decoded, sent again after a RETRY: its grid, not a
+        // decode against itself.
+        if let Some((s, g)) = previous.as_ref().filter(|(s, _)| *s == sequence) {
+            let grid = g.clone();
+            self.previous = Some((*s, grid.clone()));
+            return Ok(grid);
+        }
         let grid = if data.first() == Some(&semlink_proto::codewords::FORMAT_VERSION) {
             CodewordGrid::unpack(data)?
         } else {
@@ -530,6 +537,15 @@ mod tests {
         assert_eq!(
             dec.decode(&coded[5], (16, 12, 8), 6).expect("intra"),
             grids[5]
+        );
+        // A re-sent frame (after a RETRY) gives its grid again; the chain holds.
+        assert_eq!(
+            dec.decode(&coded[5], (16, 12, 8), 6).expect("again"),
+            grids[5]
+        );
+        assert_eq!(
+            dec.decode(&coded[6], (16, 12, 8), 7).expect("next"),
+            grids[6]
         );
         // The plain packed format still decodes, and references nothing.
         assert_eq!(

@@ -106,8 +106,8 @@ pub struct H264Decoder {
     decoder: openh264::decoder::Decoder,
     width: u32,
     height: u32,
-    /// The last frame decoded, if the chain from its keyframe is unbroken.
-    last_decoded: Option<u64>,
+    /// The last frame decoded and its picture, while the chain from its keyframe holds.
+    last: Option<(u64, RgbImage)>,
 }
 
 impl H264Decoder {
@@ -119,13 +119,13 @@ impl H264Decoder {
             decoder,
             width,
             height,
-            last_decoded: None,
+            last: None,
         })
     }
 
     /// The frame the chain stands at: a P frame decodes only as its successor.
     pub fn last_decoded(&self) -> Option<u64> {
-        self.last_decoded
+        self.last.as_ref().map(|(s, _)| *s)
     }
 
     /// Decodes frame `sequence`'s access unit. A P frame is decoded only if frame
@@ -135,17 +135,25 @@ impl H264Decoder {
     /// (36 864 macroblocks, 9.4 Mpixel) whatever a stream's SPS claims; the
     /// picture is then checked against the session's size before conversion.
     pub fn decode(&mut self, data: &[u8], sequence: u64) -> Result<RgbImage, H264Error> {
+        // The frame just decoded, sent again (the cloud decoded it, then could
+        // not store it and asked for it again): its picture, not a second decode
+        // on top of itself, which would break the chain.
+        if let Some((s, img)) = &self.last {
+            if *s == sequence && sequence != 0 {
+                return Ok(img.clone());
+            }
+        }
         let needed = sequence.saturating_sub(1);
-        if !is_keyframe(data) && (sequence == 0 || self.last_decoded != Some(needed)) {
-            let err = H264Error::ReferenceLost {
+        let last_decoded = self.last_decoded();
+        if !is_keyframe(data) && (sequence == 0 || last_decoded != Some(needed)) {
+            self.last = None;
+            return Err(H264Error::ReferenceLost {
                 sequence,
                 needed,
-                last_decoded: self.last_decoded,
-            };
-            self.last_decoded = None;
-            return Err(err);
+                last_decoded,
+            });
         }
-        self.last_decoded = None;
+        self.last = None;
         let (w, h) = (self.width as usize, self.height as usize);
         let yuv = self
             .decoder
@@ -162,7 +170,7 @@ impl H264Decoder {
         yuv.write_rgb8(&mut rgb);
         let img = RgbImage::from_raw(self.width, self.height, rgb)
             .ok_or_else(|| H264Error::Corrupt("decoded buffer has the wrong size".into()))?;
-        self.last_decoded = Some(sequence);
+        self.last = Some((sequence, img.clone()));
         Ok(img)
     }
 }
@@ -414,7 +422,10 @@ mod tests {
         );
         // Nor its successor: the chain stays broken.
         assert!(dec.decode(&frames[3], 4).is_err());
-        dec.decode(&key, 5).unwrap();
+        let five = dec.decode(&key, 5).unwrap();
+        assert_eq!(dec.last_decoded(), Some(5));
+        // Frame 5 sent again (a RETRY): the same picture, and the chain holds.
+        assert_eq!(dec.decode(&key, 5).unwrap(), five);
         assert_eq!(dec.last_decoded(), Some(5));
     }
 
