@@ -338,8 +338,8 @@ impl GridStreamEncoder {
 /// bit-packed format too (it references nothing).
 #[derive(Default)]
 pub struct GridStreamDecoder {
-    /// The last grid decoded and its frame's sequence, while the chain holds.
-    previous: Option<(u64, CodewordGrid)>,
+    /// The last grid decoded, its frame's sequence and payload, while the chain holds.
+    previous: Option<(u64, Vec<u8>, CodewordGrid)>,
 }
 
 /// Why a grid of a stream did not decode.
@@ -364,20 +364,22 @@ impl GridStreamDecoder {
         sequence: u64,
     ) -> Result<CodewordGrid, GridStreamError> {
         let previous = self.previous.take();
-        // The frame just decoded, sent again after a RETRY: its grid, not a
-        // decode against itself.
-        if let Some((s, g)) = previous.as_ref().filter(|(s, _)| *s == sequence) {
-            let grid = g.clone();
-            self.previous = Some((*s, grid.clone()));
-            return Ok(grid);
+        // The frame just decoded, sent again byte for byte after a RETRY: its
+        // grid, not a decode against itself.
+        if let Some((s, payload, g)) = &previous {
+            if *s == sequence && payload.as_slice() == data {
+                let grid = g.clone();
+                self.previous = previous;
+                return Ok(grid);
+            }
         }
         let grid = if data.first() == Some(&semlink_proto::codewords::FORMAT_VERSION) {
             CodewordGrid::unpack(data)?
         } else {
             let reference = previous
                 .as_ref()
-                .filter(|(s, _)| sequence.checked_sub(1) == Some(*s))
-                .map(|(_, g)| g);
+                .filter(|(s, ..)| sequence.checked_sub(1) == Some(*s))
+                .map(|(.., g)| g);
             match decode(data, expected, reference) {
                 Err(CodewordRcError::ReferenceLost) => {
                     return Err(GridStreamError::ReferenceLost {
@@ -388,7 +390,7 @@ impl GridStreamDecoder {
                 other => other?,
             }
         };
-        self.previous = Some((sequence, grid.clone()));
+        self.previous = Some((sequence, data.to_vec(), grid.clone()));
         Ok(grid)
     }
 }

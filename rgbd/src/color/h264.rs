@@ -106,8 +106,9 @@ pub struct H264Decoder {
     decoder: openh264::decoder::Decoder,
     width: u32,
     height: u32,
-    /// The last frame decoded and its picture, while the chain from its keyframe holds.
-    last: Option<(u64, RgbImage)>,
+    /// The last frame decoded, its access unit and its picture, while the chain
+    /// from its keyframe holds.
+    last: Option<(u64, Vec<u8>, RgbImage)>,
 }
 
 impl H264Decoder {
@@ -125,7 +126,7 @@ impl H264Decoder {
 
     /// The frame the chain stands at: a P frame decodes only as its successor.
     pub fn last_decoded(&self) -> Option<u64> {
-        self.last.as_ref().map(|(s, _)| *s)
+        self.last.as_ref().map(|(s, ..)| *s)
     }
 
     /// Decodes frame `sequence`'s access unit. A P frame is decoded only if frame
@@ -135,11 +136,11 @@ impl H264Decoder {
     /// (36 864 macroblocks, 9.4 Mpixel) whatever a stream's SPS claims; the
     /// picture is then checked against the session's size before conversion.
     pub fn decode(&mut self, data: &[u8], sequence: u64) -> Result<RgbImage, H264Error> {
-        // The frame just decoded, sent again (the cloud decoded it, then could
-        // not store it and asked for it again): its picture, not a second decode
-        // on top of itself, which would break the chain.
-        if let Some((s, img)) = &self.last {
-            if *s == sequence && sequence != 0 {
+        // The frame just decoded, sent again byte for byte (the cloud decoded
+        // it, then could not store it and asked for it again): its picture, not
+        // a second decode on top of itself, which would break the chain.
+        if let Some((s, unit, img)) = &self.last {
+            if *s == sequence && unit.as_slice() == data {
                 return Ok(img.clone());
             }
         }
@@ -170,7 +171,7 @@ impl H264Decoder {
         yuv.write_rgb8(&mut rgb);
         let img = RgbImage::from_raw(self.width, self.height, rgb)
             .ok_or_else(|| H264Error::Corrupt("decoded buffer has the wrong size".into()))?;
-        self.last = Some((sequence, img.clone()));
+        self.last = Some((sequence, data.to_vec(), img.clone()));
         Ok(img)
     }
 }
