@@ -169,32 +169,27 @@ impl FrameDecoder {
                         self.format.color_codec.as_str_name()
                     )));
                 }
-                let img = match &mut self.color {
-                    ColourDecoder::Classical(codec) => codec.decode(c)?,
-                    ColourDecoder::Learned(dec) => {
-                        match dec.decode_at(c, header.snr_db, header.sequence) {
-                            Ok(img) => {
-                                self.keyframe_asked_at = None;
-                                img
-                            }
-                            Err(e) => {
-                                if matches!(e, CloudError::ReferenceLost(_)) {
-                                    self.note_colour_lost(header.sequence);
-                                }
-                                return Err(e);
-                            }
-                        }
+                let decoded = match &mut self.color {
+                    ColourDecoder::Classical(codec) => codec.decode(c).map_err(CloudError::from),
+                    ColourDecoder::Learned(dec) => dec.decode_at(c, header.snr_db, header.sequence),
+                    // Any H.264 failure breaks the chain until a keyframe.
+                    ColourDecoder::H264(dec) => dec
+                        .decode(&c.data, header.sequence)
+                        .map_err(|e| CloudError::ReferenceLost(format!("H.264: {e}"))),
+                };
+                // The chain bookkeeping of the inter-coded decoders, in one place:
+                // a decoded frame ends the wait for a keyframe, a lost reference asks.
+                let img = match decoded {
+                    Ok(img) => {
+                        self.keyframe_asked_at = None;
+                        img
                     }
-                    ColourDecoder::H264(dec) => match dec.decode(&c.data, header.sequence) {
-                        Ok(img) => {
-                            self.keyframe_asked_at = None;
-                            img
-                        }
-                        Err(e) => {
+                    Err(e) => {
+                        if matches!(e, CloudError::ReferenceLost(_)) {
                             self.note_colour_lost(header.sequence);
-                            return Err(CloudError::ReferenceLost(format!("H.264: {e}")));
                         }
-                    },
+                        return Err(e);
+                    }
                 };
                 check_size("colour image", img.dimensions(), (w, h))?;
                 Some((header.rgb_stamp_ns, img))

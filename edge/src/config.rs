@@ -144,7 +144,7 @@ impl Default for EncodeConfig {
             codec: ColorChoice::Jpeg,
             jpeg_quality: 90,
             h264_qp: semlink_rgbd::color::h264::DEFAULT_QP,
-            keyframe_interval: semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL,
+            keyframe_interval: semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL,
             depth_codec: "palette-rc".into(),
             snr_db: 20.0,
         }

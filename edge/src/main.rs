@@ -106,7 +106,7 @@ struct StreamArgs {
     #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_QP)]
     h264_qp: u8,
     /// H.264 and the learned codec: a keyframe every this many frames (0: only the first and when the cloud asks).
-    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    #[arg(long, default_value_t = semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)]
     keyframe_interval: u32,
     /// raw, png, rvl-zstd or palette-rc
     #[arg(long, default_value = "palette-rc")]

@@ -57,7 +57,7 @@ impl LearnedColorCodec {
             encoder,
             model_id: model_id.to_string(),
             snr_db,
-            stream: GridStreamEncoder::new(semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL),
+            stream: GridStreamEncoder::new(semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL),
         })
     }
 

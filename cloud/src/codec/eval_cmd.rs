@@ -45,7 +45,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 38)]
     pub h264_channel_qp: u8,
     /// H.264: a keyframe every this many frames.
-    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    #[arg(long, default_value_t = semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)]
     pub keyframe_interval: u32,
     /// H.264 codes this many of the dump's first frames, consecutively.
     #[arg(long, default_value_t = 300)]
@@ -75,6 +75,16 @@ pub struct EvalArgs {
     pub out: PathBuf,
     #[arg(long)]
     pub json: bool,
+}
+
+impl EvalArgs {
+    /// H.264 at quantizer `qp` with this run's keyframe interval.
+    pub(super) fn h264(&self, qp: u8) -> semlink_rgbd::color::H264Settings {
+        semlink_rgbd::color::H264Settings {
+            qp,
+            keyframe_interval: self.keyframe_interval,
+        }
+    }
 }
 
 pub(super) fn internal(e: impl std::fmt::Display) -> CloudError {
@@ -226,10 +236,6 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     let stream: Vec<RgbImage> = (0..dump.len().min(args.h264_frames.max(1)))
         .map(|i| dump.load(i).map(|f| f.rgb).map_err(internal))
         .collect::<CloudResult<_>>()?;
-    let h264 = |qp| semlink_rgbd::color::H264Settings {
-        qp,
-        keyframe_interval: args.keyframe_interval,
-    };
     let (fw, fh) = frames[0].dimensions();
     let pixels = (fw * fh) as f64;
     let bar = crate::pipeline::replay::frame_bar(progress, 0, "evaluations")
@@ -280,7 +286,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     for (i, &snr) in args.snrs.iter().enumerate() {
         let q = super::eval_h264::run_sequence(
             &stream,
-            h264(args.h264_channel_qp),
+            args.h264(args.h264_channel_qp),
             snr,
             2000 + i as u64,
             true,

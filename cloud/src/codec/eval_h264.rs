@@ -124,10 +124,7 @@ pub fn time_per_frame(frames: &[RgbImage], settings: H264Settings) -> CloudResul
         dec.push(t.elapsed().as_secs_f64() * 1e3);
         bytes += data.len() as f64;
     }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = super::eval_timing::median;
     Ok((median(enc), median(dec), bytes * 8.0 / frames.len() as f64))
 }
 

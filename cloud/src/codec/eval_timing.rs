@@ -13,7 +13,7 @@ use tch::Tensor;
 use super::eval_cmd::{internal, parse_size, to_tensor, EvalArgs, Method, Timing};
 use crate::CloudResult;
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
@@ -36,10 +36,6 @@ pub(super) fn time_vs_size(
     first: &RgbImage,
     stream: &[RgbImage],
 ) -> CloudResult<BTreeMap<String, Vec<Timing>>> {
-    let h264 = |qp| semlink_rgbd::color::H264Settings {
-        qp,
-        keyframe_interval: args.keyframe_interval,
-    };
     let mut timing: BTreeMap<String, Vec<Timing>> = BTreeMap::new();
     let sizes: Vec<(u32, u32)> = args
         .sizes
@@ -122,7 +118,7 @@ pub(super) fn time_vs_size(
                 .take(10)
                 .map(|f| image::imageops::resize(f, w, h, image::imageops::FilterType::Triangle))
                 .collect();
-            let settings = h264(semlink_rgbd::color::h264::DEFAULT_QP);
+            let settings = args.h264(semlink_rgbd::color::h264::DEFAULT_QP);
             let (enc, dec, bits) = super::eval_h264::time_per_frame(&run, settings)?;
             timing
                 .entry(format!("h264-qp{}", settings.qp))

@@ -33,7 +33,7 @@ pub struct H264Args {
     #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_QP)]
     pub h264_qp: u8,
     /// H.264: a keyframe every this many frames.
-    #[arg(long, default_value_t = semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL)]
+    #[arg(long, default_value_t = semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)]
     pub keyframe_interval: u32,
 }
 

@@ -126,8 +126,8 @@ fn code_cells(
     previous: Option<Reference<'_>>,
     model: &mut Model,
     out: &mut Vec<u16>,
-    mut flag: impl FnMut(&mut Bit, Option<u16>) -> bool,
-    mut literal: impl FnMut(&mut [Bit]) -> u16,
+    mut flag: impl FnMut(&mut Bit, u16, usize) -> bool,
+    mut literal: impl FnMut(&mut [Bit], usize) -> u16,
 ) {
     let mut outcomes = vec![NO_FLAG; width];
     for y in 0..height {
@@ -145,7 +145,7 @@ fn code_cells(
             let up_outcome = std::mem::replace(above, NO_FLAG);
             if let Some(p) = reference {
                 let ctx = usize::from(left_outcome) * 3 + usize::from(up_outcome);
-                let same = flag(&mut model.same_as_previous[ctx], Some(p));
+                let same = flag(&mut model.same_as_previous[ctx], p, i);
                 *above = if same { REPEATED } else { CHANGED };
                 left_outcome = *above;
                 if same {
@@ -158,19 +158,19 @@ fn code_cells(
             }
             if let Some(l) = left.filter(|l| refused[0] != Some(*l)) {
                 let ctx = usize::from(up == Some(l));
-                if flag(&mut model.same_as_left[ctx], Some(l)) {
+                if flag(&mut model.same_as_left[ctx], l, i) {
                     out.push(l);
                     continue;
                 }
                 refused[1] = Some(l);
             }
             if let Some(u) = up.filter(|u| !refused.contains(&Some(*u))) {
-                if flag(&mut model.same_as_up, Some(u)) {
+                if flag(&mut model.same_as_up, u, i) {
                     out.push(u);
                     continue;
                 }
             }
-            out.push(literal(&mut model.tree));
+            out.push(literal(&mut model.tree, i));
         }
     }
 }
@@ -189,32 +189,27 @@ pub fn encode(grid: &CodewordGrid, previous: Option<&CodewordGrid>) -> Vec<u8> {
     let mut model = Model::new(grid.bits);
     let (w, h, bits) = (usize::from(grid.width), usize::from(grid.height), grid.bits);
     let mut decided = Vec::with_capacity(w * h);
-    // The encoder knows each cell's value; `code_cells` asks about it in order.
-    let value = |i: usize| grid.indices[i];
-    let next = std::cell::Cell::new(0usize);
+    // The encoder knows each cell's value; `code_cells` asks about it cell by cell.
+    let value = &grid.indices;
     code_cells(
         w,
         h,
         previous.map(|p| (p.indices.as_slice(), shift)),
         &mut model,
         &mut decided,
-        |p, candidate| {
-            let same = candidate == Some(value(next.get()));
+        |p, candidate, cell| {
+            let same = candidate == value[cell];
             enc.borrow_mut().bit(p, same);
-            if same {
-                next.set(next.get() + 1);
-            }
             same
         },
-        |tree| {
-            let v = value(next.get());
+        |tree, cell| {
+            let v = value[cell];
             let mut node = 1usize;
             for b in (0..bits).rev() {
                 let bit = (v >> b) & 1 == 1;
                 enc.borrow_mut().bit(&mut tree[node], bit);
                 node = node * 2 + usize::from(bit);
             }
-            next.set(next.get() + 1);
             v
         },
     );
@@ -273,8 +268,8 @@ pub fn decode(
         previous,
         &mut model,
         &mut indices,
-        |p, _| dec.borrow_mut().bit(p),
-        |tree| {
+        |p, _, _| dec.borrow_mut().bit(p),
+        |tree, _| {
             let mut node = 1usize;
             for _ in 0..bits {
                 let bit = dec.borrow_mut().bit(&mut tree[node]);

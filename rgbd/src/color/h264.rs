@@ -18,11 +18,9 @@ use openh264::formats::{RgbSliceU8, YUVBuffer, YUVSource};
 use openh264::OpenH264API;
 use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
 
-use super::{ColorCodec, MAX_PIXELS};
+use super::{ColorCodec, DEFAULT_KEYFRAME_INTERVAL, MAX_PIXELS};
 use crate::{RgbdError, RgbdResult};
 
-/// One keyframe a second at 30 fps, as `ffmpeg_image_transport`'s `-g 30`.
-pub const DEFAULT_KEYFRAME_INTERVAL: u32 = 30;
 /// A mid-range quantizer: ~2-4 KB per 640x480 frame of an indoor scene.
 pub const DEFAULT_QP: u8 = 30;
 /// H.264's quantizer range.

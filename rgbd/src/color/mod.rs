@@ -20,6 +20,10 @@ use crate::RgbdResult;
 /// claims a huge size to exhaust memory.
 pub const MAX_PIXELS: u64 = 4096 * 4096;
 
+/// Inter-coded colour (H.264, the learned codec's grid stream): a keyframe every
+/// this many frames, one a second at 30 fps, as `ffmpeg_image_transport`'s `-g 30`.
+pub const DEFAULT_KEYFRAME_INTERVAL: u32 = 30;
+
 pub trait ColorCodec: Send {
     fn id(&self) -> ColorCodecId;
 

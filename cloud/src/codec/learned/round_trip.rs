@@ -47,7 +47,7 @@ impl LearnedRoundTrip {
             encoder: None,
             last_payload_bytes: 0,
             stream: (
-                GridStreamEncoder::new(semlink_rgbd::color::h264::DEFAULT_KEYFRAME_INTERVAL),
+                GridStreamEncoder::new(semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL),
                 GridStreamDecoder::default(),
             ),
             frames: 0,
