@@ -1,5 +1,6 @@
 //! `semlink-cloud`: the semlink cloud service.
 
+use std::ffi::OsString;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
@@ -14,7 +15,14 @@ use semlink_cloud::pipeline::replay::{H264Args, LearnedArgs};
 use semlink_cloud::server::{serve, ServerConfig};
 
 #[derive(Parser)]
-#[command(name = "semlink-cloud", version, about = "semlink cloud service")]
+#[command(
+    name = "semlink-cloud",
+    version,
+    about = "semlink cloud service",
+    after_help = "Offline tools (run by semlink-cloud-tools, the same flags): train, eval, export, \
+                  train-seg, pseudo-label, eval-seg, bench-octree. `semlink-cloud <tool> --help` \
+                  shows each."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -131,22 +139,6 @@ enum Command {
     /// Map a recorded dump: localization, segmentation and mapping threads; writes
     /// map.ot (OctoMap ColorOcTree), map.ply, map.png, map.semlink and trajectory.txt.
     Map(semlink_cloud::pipeline::offline_map::MapArgs),
-    /// Train a colour codec (ours, its ablation, VQ-VAE, Deep-JSCC) into a model directory.
-    Train(semlink_cloud::codec::train_cmd::TrainCodecArgs),
-    /// The learned codec vs Deep-JSCC, VQ-VAE and JPEG on a test dump: PSNR/MS-SSIM vs SNR,
-    /// rate-distortion, time vs image size; tables and PNG plots.
-    Eval(semlink_cloud::codec::eval_cmd::EvalArgs),
-    /// Export a trained VQ codec's edge half to ONNX (encoder.onnx) and check it in tract.
-    Export(semlink_cloud::codec::export_cmd::ExportArgs),
-    /// Train the segmentation net on labelled dumps (semlink-sim) into a model directory.
-    TrainSeg(semlink_cloud::segment::train_cmd::TrainSegArgs),
-    /// Geometric pseudo-labels (floor, walls, table tops from plane fits) for a real dump
-    /// with ground-truth poses, written as a labelled dump for train-seg.
-    PseudoLabel(semlink_cloud::segment::pseudo::PseudoLabelArgs),
-    /// Per-class IoU and mIoU of a segmentation model on labelled dumps.
-    EvalSeg(semlink_cloud::segment::eval_cmd::EvalSegArgs),
-    /// Time the octree map's scan insertion against liboctomap on the same clouds.
-    BenchOctree(semlink_cloud::map::bench::BenchOctreeArgs),
     /// ATE and RPE of a trajectory against ground truth (TUM files).
     EvalTrajectory {
         #[arg(long)]
@@ -159,124 +151,21 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-}
-
-/// libtorch's OpenMP workers spin on a core after each parallel region unless told not
-/// to, and OpenMP reads that only when it is loaded, before `main`: so the process re-runs
-/// itself once with `OMP_WAIT_POLICY=PASSIVE`, unless the caller chose a policy. Measured
-/// on `map`: the tracker's median time per frame 71 ms with spinning, 40 ms without.
-fn omp_passive() {
-    use std::os::unix::process::CommandExt;
-    if std::env::var_os("OMP_WAIT_POLICY").is_some() {
-        return;
-    }
-    if let Ok(exe) = std::env::current_exe() {
-        let err = std::process::Command::new(exe)
-            .args(std::env::args_os().skip(1))
-            .env("OMP_WAIT_POLICY", "PASSIVE")
-            .exec();
-        // Only returns on failure: go on spinning rather than not at all.
-        eprintln!("warning: could not re-run with OMP_WAIT_POLICY=PASSIVE: {err}");
-    }
+    /// An offline tool (see below): run by `semlink-cloud-tools` beside this binary.
+    #[command(external_subcommand)]
+    Tool(Vec<OsString>),
 }
 
 fn main() -> Result<()> {
-    omp_passive();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        // No colour codes in the journal or in a log file.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    semlink_cloud::cli::omp_passive();
+    semlink_cloud::cli::init_tracing();
     match Cli::parse().command {
         Command::Map(args) => {
             let report = semlink_cloud::pipeline::offline_map::map_dump(&args, !args.json)
                 .with_context(|| format!("mapping {}", args.dump.display()))?;
             print_report(args.json, &report, |r| r.table())
         }
-        Command::Train(args) => {
-            let report =
-                semlink_cloud::codec::train_cmd::train_codec(&args, !args.json).context("train")?;
-            print_report(args.json, &report, |r| {
-                format!(
-                    "{}: {} training images, {} iterations in {:.0} s\nheld-out PSNR (dB) by path and SNR: {}\ncodebook use: {}\nmodel written to {}\n",
-                    r.model_id,
-                    r.train_images,
-                    r.iterations,
-                    r.seconds,
-                    r.val_psnr_db,
-                    r.codebook_usage.map_or("-".into(), |u| format!("{:.1} %", u * 100.0)),
-                    r.model_dir
-                )
-            })
-        }
-        Command::Eval(args) => {
-            let report = semlink_cloud::codec::eval_cmd::eval(&args, !args.json)
-                .with_context(|| format!("evaluating on {}", args.dump.display()))?;
-            print_report(args.json, &report, |r| r.table())
-        }
-        Command::Export(args) => {
-            let report = semlink_cloud::codec::export_cmd::export(&args)
-                .with_context(|| format!("exporting {}", args.model.display()))?;
-            print_report(args.json, &report, |r| {
-                format!(
-                    "{}: {} ({} bytes){}\n",
-                    r.model_id,
-                    r.encoder_file,
-                    r.encoder_bytes,
-                    r.parity.as_ref().map_or(String::new(), |p| format!(
-                        "; tract vs libtorch: {:.3} % identical indices over {} codes of {} frames",
-                        p.identical_share * 100.0,
-                        p.indices,
-                        p.frames
-                    ))
-                )
-            })
-        }
-        Command::TrainSeg(args) => {
-            let report = semlink_cloud::segment::train_cmd::train_seg(&args, !args.json)
-                .context("train-seg")?;
-            print_report(args.json, &report, |r| {
-                format!(
-                    "{}: {} training frames, {} iterations in {:.0} s, final loss {:.3}\n{}model written to {}\n",
-                    r.model_id,
-                    r.train_frames,
-                    r.iterations,
-                    r.seconds,
-                    r.final_loss,
-                    r.evaluation.table(),
-                    r.model_dir
-                )
-            })
-        }
-        Command::PseudoLabel(args) => {
-            let report = semlink_cloud::segment::pseudo::pseudo_label(&args, !args.json)
-                .with_context(|| format!("pseudo-labelling {}", args.dump.display()))?;
-            print_report(args.json, &report, |r| r.table())
-        }
-        Command::EvalSeg(args) => {
-            let report = semlink_cloud::segment::eval_cmd::eval_seg(&args, !args.json)
-                .context("eval-seg")?;
-            print_report(args.json, &report, |r| {
-                format!(
-                    "{} frames, segmentation median {:.1} ms\n{}",
-                    r.frames,
-                    r.segment_ms_median,
-                    r.report.table()
-                )
-            })
-        }
-        Command::BenchOctree(args) => {
-            let report = semlink_cloud::map::bench::run(&args).context("bench-octree")?;
-            if args.json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                print!("{}", report.table());
-            }
-            Ok(())
-        }
+        Command::Tool(args) => run_tool(args),
         Command::Track {
             dump,
             codec,
@@ -455,16 +344,49 @@ fn main() -> Result<()> {
     }
 }
 
-/// One JSON object with `--json`, the table otherwise.
 fn print_report<T: serde::Serialize>(
     json: bool,
     report: &T,
     table: impl Fn(&T) -> String,
 ) -> Result<()> {
-    if json {
-        println!("{}", serde_json::to_string(report)?);
-    } else {
-        print!("{}", table(report));
+    Ok(semlink_cloud::cli::print_report(json, report, table)?)
+}
+
+/// The offline tools, in their own binary so that the service does not carry them (nor
+/// the simulator they use): `semlink-cloud eval ...` runs `semlink-cloud-tools eval ...`,
+/// as `git foo` runs `git-foo`.
+const TOOLS: &[&str] = &[
+    "train",
+    "eval",
+    "export",
+    "train-seg",
+    "pseudo-label",
+    "eval-seg",
+    "bench-octree",
+];
+
+const TOOLS_BINARY: &str = "semlink-cloud-tools";
+
+fn run_tool(args: Vec<OsString>) -> Result<()> {
+    use std::os::unix::process::CommandExt;
+    let name = args.first().map(|a| a.to_string_lossy().into_owned());
+    let Some(name) = name.filter(|n| TOOLS.contains(&n.as_str())) else {
+        bail!(
+            "unknown command {:?}: see `semlink-cloud --help`",
+            args.first()
+                .map(|a| a.to_string_lossy())
+                .unwrap_or_default()
+        );
+    };
+    let exe = std::env::current_exe().context("finding this binary")?;
+    let tools = exe.with_file_name(TOOLS_BINARY);
+    if !tools.is_file() {
+        bail!(
+            "`{name}` is an offline tool in {TOOLS_BINARY}, which is not installed beside {} \
+             (cargo build -p semlink-cloud-tools)",
+            exe.display()
+        );
     }
-    Ok(())
+    let err = std::process::Command::new(&tools).args(&args).exec();
+    Err(err).with_context(|| format!("running {}", tools.display()))
 }

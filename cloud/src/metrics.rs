@@ -126,8 +126,10 @@ impl Metrics {
             .observe(seconds);
     }
 
-    pub fn stage_skip(&self, stage: &str) {
-        self.stage_skipped.get_or_create(&Self::stage(stage)).inc();
+    pub fn stage_skip(&self, stage: &str, frames: u64) {
+        self.stage_skipped
+            .get_or_create(&Self::stage(stage))
+            .inc_by(frames);
     }
 
     pub fn stage_queue(&self, stage: &str, frames: u64) {

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use nalgebra::Point3;
-use semlink_cloud::map::{InsertConfig, LabelledScan, SemanticMapConfig, SemanticOctree};
+use semlink_cloud::octree::{InsertConfig, LabelledScan, SemanticMapConfig, SemanticOctree};
 
 /// `tests/octomap/build.sh`'s output: `$SEMLINK_OCTOMAP_BIN`, else `octomap/`
 /// in this test's cargo target dir (the script's default).

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::localize::camera::Camera;
 use crate::localize::camera::{UndistortGrid, STEP};
-use crate::map::{KeyCoder, VoxelKey};
+use crate::octree::{KeyCoder, VoxelKey};
 
 /// Class votes per voxel from labelled ground truth.
 pub struct GroundTruthVoxels {

@@ -1,17 +1,26 @@
 //! The mapping stage: labelled scans with their poses into the semantic octree, and the
-//! map rebuilt when loop closure moves keyframes.
+//! map corrected when loop closure moves keyframes.
 //!
 //! Frames tracked against a keyframe are kept (downsampled, in the camera frame) with their
 //! pose relative to that keyframe. An octree cannot take an observation back out (clamped
-//! log-odds and a floored class posterior are not invertible), so when keyframes move the
-//! tree is cleared and every kept frame re-inserted at its corrected pose, in order.
+//! log-odds and a floored class posterior are not invertible), so a correction goes back
+//! to the last checkpoint before the first kept frame that moved and re-inserts the frames
+//! from there, in order, at their corrected poses: the same map as rebuilding everything,
+//! at the cost of the moved part. A pose graph leaves the keyframes before a loop's old
+//! end where they were, so that part is usually all that is re-fused.
 
 use nalgebra::Isometry3;
 
 use super::scan::CameraScan;
 use crate::localize::trajectory::StampedPose;
-use crate::map::{InsertConfig, InsertStats, SemanticMapConfig, SemanticOctree};
+use crate::octree::{InsertConfig, InsertStats, MapCheckpoint, SemanticMapConfig, SemanticOctree};
 use crate::CloudResult;
+
+/// Kept frames between two map checkpoints, at first; the spacing doubles each time
+/// [`MAX_MAP_CHECKPOINTS`] would be passed, so a long run holds a bounded number.
+pub const CHECKPOINT_EVERY_FRAMES: usize = 16;
+/// Checkpoints (each a copy of the map) held at most.
+pub const MAX_MAP_CHECKPOINTS: usize = 12;
 
 /// Where a frame is: its pose, and the keyframe it was tracked against (when the poses come
 /// from the tracker; ground-truth poses never move).
@@ -26,13 +35,17 @@ pub struct FramePose {
 pub struct MapperConfig {
     pub map: SemanticMapConfig,
     pub insert: InsertConfig,
-    /// Keep scans to rebuild after loop closure (memory: a few tens of kB per frame).
+    /// Keep scans to correct the map after loop closure (memory: a few tens of kB per
+    /// frame, plus the checkpoints).
     pub keep_scans: bool,
 }
 
 struct KeptFrame {
     scan: CameraScan,
-    pose: FramePose,
+    /// Keyframe index and `keyframe_from_camera`.
+    anchor: (usize, Isometry3<f64>),
+    /// Where its points are in the map now.
+    inserted_at: Isometry3<f64>,
 }
 
 /// What one insertion did.
@@ -49,8 +62,15 @@ pub struct Mapper {
     tree: SemanticOctree,
     keyframes: Vec<Option<Isometry3<f64>>>,
     kept: Vec<KeptFrame>,
+    /// `(k, map)`: the map as it was with the first `k` kept frames in it; ascending `k`.
+    checkpoints: Vec<(usize, MapCheckpoint)>,
+    checkpoint_every: usize,
+    /// The map has changed since the newest checkpoint in a way no kept frame can
+    /// replay (a saved map loaded, an unkept frame): checkpoint before the next kept one.
+    needs_checkpoint: bool,
     frames_inserted: usize,
     rebuilds: usize,
+    reinserted_frames: usize,
 }
 
 impl Mapper {
@@ -66,8 +86,12 @@ impl Mapper {
             tree,
             keyframes: Vec::new(),
             kept: Vec::new(),
+            checkpoints: Vec::new(),
+            checkpoint_every: CHECKPOINT_EVERY_FRAMES,
+            needs_checkpoint: true,
             frames_inserted: 0,
             rebuilds: 0,
+            reinserted_frames: 0,
         }
     }
 
@@ -83,8 +107,20 @@ impl Mapper {
         self.rebuilds
     }
 
+    /// Frames re-inserted by all corrections together.
+    pub fn reinserted_frames(&self) -> usize {
+        self.reinserted_frames
+    }
+
+    /// Kept scans and checkpoints.
     pub fn kept_bytes(&self) -> usize {
-        self.kept.iter().map(|k| k.scan.memory_bytes()).sum()
+        let scans: usize = self.kept.iter().map(|k| k.scan.memory_bytes()).sum();
+        let checkpoints: usize = self.checkpoints.iter().map(|(_, c)| c.memory_bytes()).sum();
+        scans + checkpoints
+    }
+
+    pub fn checkpoints(&self) -> usize {
+        self.checkpoints.len()
     }
 
     pub fn insert(&mut self, scan: CameraScan, pose: FramePose) -> CloudResult<MapUpdate> {
@@ -103,12 +139,32 @@ impl Mapper {
                 }
             }
         }
+        let kept = pose.anchor.filter(|_| self.cfg.keep_scans);
+        if kept.is_some() && self.needs_checkpoint {
+            self.checkpoints
+                .push((self.kept.len(), self.tree.checkpoint()));
+            self.needs_checkpoint = false;
+        }
         let world = scan.to_world(&world_from_camera);
         let stats = self.tree.insert_scan(&world, &self.cfg.insert)?;
         self.frames_inserted += 1;
         let points = scan.len();
-        if self.cfg.keep_scans && pose.anchor.is_some() {
-            self.kept.push(KeptFrame { scan, pose });
+        match kept {
+            Some(anchor) => {
+                self.kept.push(KeptFrame {
+                    scan,
+                    anchor,
+                    inserted_at: world_from_camera,
+                });
+                self.schedule_checkpoint(self.kept.len());
+            }
+            // A frame that is not kept cannot be re-inserted: no correction may go back
+            // past it.
+            None if self.cfg.keep_scans => {
+                self.checkpoints.clear();
+                self.needs_checkpoint = true;
+            }
+            None => {}
         }
         Ok(MapUpdate {
             points,
@@ -117,43 +173,91 @@ impl Mapper {
         })
     }
 
-    /// Keyframe poses after a loop closure, in keyframe order; rebuilds the map when any
-    /// kept frame moves by more than a tenth of a voxel.
+    /// With the first `k` kept frames in the map: a checkpoint after every
+    /// `checkpoint_every`-th; past [`MAX_MAP_CHECKPOINTS`], every other one goes (the
+    /// first stays) and the spacing doubles.
+    fn schedule_checkpoint(&mut self, k: usize) {
+        if !k.is_multiple_of(self.checkpoint_every)
+            || self.checkpoints.last().is_some_and(|(at, _)| *at >= k)
+        {
+            return;
+        }
+        if self.checkpoints.len() >= MAX_MAP_CHECKPOINTS {
+            let every = self.checkpoint_every * 2;
+            let first = self.checkpoints.first().map(|(at, _)| *at);
+            self.checkpoints
+                .retain(|(at, _)| Some(*at) == first || at.is_multiple_of(every));
+            self.checkpoint_every = every;
+            if !k.is_multiple_of(every) {
+                return;
+            }
+        }
+        self.checkpoints.push((k, self.tree.checkpoint()));
+    }
+
+    /// Where a kept frame belongs now.
+    fn corrected(&self, kept: &KeptFrame) -> Isometry3<f64> {
+        let (k, rel) = kept.anchor;
+        match self.keyframes.get(k).copied().flatten() {
+            Some(kf) => kf * rel,
+            None => kept.inserted_at,
+        }
+    }
+
+    /// Keyframe poses after a loop closure, in keyframe order; corrects the map from the
+    /// first kept frame that moves by more than a tenth of a voxel.
     pub fn keyframes_moved(&mut self, poses: &[StampedPose]) -> CloudResult<MapUpdate> {
-        let tol = self.tree.resolution_m() * 0.1;
-        let mut moved = false;
         for (i, p) in poses.iter().enumerate() {
             if self.keyframes.len() <= i {
                 self.keyframes.resize(i + 1, None);
             }
-            if let Some(old) = self.keyframes[i] {
-                let d = (old.inverse() * p.world_from_camera)
-                    .translation
-                    .vector
-                    .norm();
-                moved |= d > tol || (old.rotation.angle_to(&p.world_from_camera.rotation) > 1e-3);
-            }
             self.keyframes[i] = Some(p.world_from_camera);
         }
-        if !moved || self.kept.is_empty() {
+        let tol = self.tree.resolution_m() * 0.1;
+        let first_moved = self.kept.iter().position(|kept| {
+            let now = self.corrected(kept);
+            let d = (kept.inserted_at.inverse() * now).translation.vector.norm();
+            d > tol || kept.inserted_at.rotation.angle_to(&now.rotation) > 1e-3
+        });
+        let Some(first_moved) = first_moved else {
             return Ok(MapUpdate::default());
+        };
+        let from = match self
+            .checkpoints
+            .iter()
+            .rposition(|(at, _)| *at <= first_moved)
+        {
+            Some(c) => {
+                self.checkpoints.truncate(c + 1);
+                let (at, checkpoint) = &self.checkpoints[c];
+                self.tree.restore(checkpoint);
+                *at
+            }
+            // An unkept frame came after the moved one: the map cannot go back past it.
+            None => {
+                tracing::warn!(
+                    "loop closure moved frames from before an unkept one: map not corrected"
+                );
+                return Ok(MapUpdate::default());
+            }
+        };
+        for i in from..self.kept.len() {
+            let pose = self.corrected(&self.kept[i]);
+            let world = self.kept[i].scan.to_world(&pose);
+            self.tree.insert_scan(&world, &self.cfg.insert)?;
+            self.kept[i].inserted_at = pose;
+            self.schedule_checkpoint(i + 1);
         }
-        self.tree.clear();
-        for kept in &self.kept {
-            let pose = match kept.pose.anchor {
-                Some((k, rel)) => match self.keyframes.get(k).copied().flatten() {
-                    Some(kf) => kf * rel,
-                    None => kept.pose.world_from_camera,
-                },
-                None => kept.pose.world_from_camera,
-            };
-            self.tree
-                .insert_scan(&kept.scan.to_world(&pose), &self.cfg.insert)?;
-        }
+        let rebuilt = self.kept.len() - from;
         self.rebuilds += 1;
-        tracing::info!(frames = self.kept.len(), "map rebuilt after loop closure");
+        self.reinserted_frames += rebuilt;
+        tracing::info!(
+            frames = rebuilt,
+            kept = self.kept.len(),
+            "map corrected after loop closure"
+        );
         Ok(MapUpdate {
-            rebuilt_frames: self.kept.len(),
+            rebuilt_frames: rebuilt,
             ..MapUpdate::default()
         })
     }
@@ -233,6 +337,81 @@ mod tests {
         assert_eq!(again.rebuilt_frames, 0);
     }
 
+    fn shifted(x: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(x, 0.0, 0.0), UnitQuaternion::identity())
+    }
+
+    /// 40 frames, 8 per keyframe, each 2 cm to the right of the one before.
+    fn frames() -> Vec<(CameraScan, FramePose)> {
+        (0..40)
+            .map(|i| {
+                let k = i / 8;
+                let keyframe = shifted(k as f64 * 0.16);
+                let rel = shifted((i % 8) as f64 * 0.02);
+                let pose = FramePose {
+                    world_from_camera: keyframe * rel,
+                    anchor: Some((k, rel)),
+                };
+                (wall_scan(i as u64 + 1), pose)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_correction_fuses_again_only_from_the_checkpoint_before_the_first_moved_frame() {
+        let mut m = mapper();
+        for (scan, pose) in frames() {
+            m.insert(scan, pose).expect("insert");
+        }
+        assert_eq!(m.checkpoints(), 3, "at 0, 16 and 32 kept frames");
+        // Keyframes 3 and 4 (frames 24..40) move 30 cm up.
+        let mut keyframes: Vec<StampedPose> = (0..5)
+            .map(|k| StampedPose {
+                stamp_ns: k as u64 * 8 + 1,
+                world_from_camera: shifted(k as f64 * 0.16),
+            })
+            .collect();
+        for kf in &mut keyframes[3..] {
+            kf.world_from_camera.translation.vector.y += 0.3;
+        }
+        let u = m.keyframes_moved(&keyframes).expect("correct");
+        assert_eq!(
+            u.rebuilt_frames, 24,
+            "from the checkpoint at 16, not all 40"
+        );
+        // The same map as inserting every frame at its corrected pose.
+        let mut fresh = mapper();
+        for (scan, mut pose) in frames() {
+            let (k, rel) = pose.anchor.expect("anchored");
+            pose.world_from_camera = keyframes[k].world_from_camera * rel;
+            fresh.insert(scan, pose).expect("insert");
+        }
+        assert!(
+            *m.tree() == *fresh.tree(),
+            "corrected map differs from a rebuild"
+        );
+        // A second correction moving only keyframe 4 starts from the checkpoint at 32.
+        keyframes[4].world_from_camera.translation.vector.z += 0.2;
+        let u = m.keyframes_moved(&keyframes).expect("correct");
+        assert_eq!(u.rebuilt_frames, 8);
+        assert_eq!(m.reinserted_frames(), 32);
+    }
+
+    #[test]
+    fn checkpoints_stay_bounded_on_a_long_run() {
+        let mut m = mapper();
+        let identity = Isometry3::identity();
+        for i in 0..2000u64 {
+            let pose = FramePose {
+                world_from_camera: identity,
+                anchor: Some(((i / 10) as usize, identity)),
+            };
+            m.insert(wall_scan(i + 1), pose).expect("insert");
+            assert!(m.checkpoints() <= MAX_MAP_CHECKPOINTS);
+        }
+        assert!(m.checkpoints() >= MAX_MAP_CHECKPOINTS / 2);
+    }
+
     #[test]
     fn ground_truth_poses_are_never_kept_for_rebuilds() {
         let mut m = mapper();
@@ -245,6 +424,7 @@ mod tests {
         )
         .expect("insert");
         assert_eq!(m.kept_bytes(), 0);
+        assert_eq!(m.checkpoints(), 0, "nothing to go back to");
         assert_eq!(m.frames_inserted(), 1);
     }
 }

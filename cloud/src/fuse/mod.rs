@@ -1,6 +1,7 @@
-//! Fusion of labelled frames into the semantic map: [`scan`] back-projects a segmented frame,
-//! [`mapper`] inserts scans at their poses and rebuilds after loop closure, [`accuracy`]
-//! scores a map against ground-truth labels.
+//! The mapping step, labelled frames into the semantic map (the [`crate::octree`]):
+//! [`scan`] back-projects a segmented frame, [`mapper`] inserts scans at their poses and
+//! corrects the map after loop closure, [`accuracy`] scores a map against ground-truth
+//! labels.
 
 pub mod accuracy;
 pub mod mapper;

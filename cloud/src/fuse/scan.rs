@@ -9,7 +9,7 @@ use semlink_rgbd::DepthImage;
 
 use crate::localize::camera::Camera;
 use crate::localize::camera::{UndistortGrid, STEP};
-use crate::map::LabelledScan;
+use crate::octree::LabelledScan;
 
 /// Points in the camera frame with quantized class probabilities (1/255 steps), the form
 /// kept per frame so the map can be rebuilt when loop closure moves keyframes.

@@ -1,29 +1,31 @@
-//! A live run's localization, segmentation and mapping threads (`serve --localize`,
-//! `serve --map`), behind the run's worker. Tracking sees every frame the worker
-//! stores (the worker waits for it); segmentation takes frames from a newest-wins slot,
-//! so when it falls behind the frame waiting is replaced by the newer one (counted as
-//! skipped) and neither tracking nor the acks wait for it. The mapping thread fuses
-//! each segmented frame at its pose, publishes the map to the run's feed, and when the
-//! run ends writes the map files beside the run's dump (temp file + rename).
+//! A live run's stages (`serve --localize`, `serve --map`) behind the run's worker: the
+//! composition in `stages`, with what only the live service does around it. Tracking
+//! sees every frame the worker stores (the worker waits for it); segmentation skips by
+//! the skip queue's policy (keyframes first, then the newest frame), so neither
+//! tracking nor the acks wait for it. Here: the run's live map and view, the trajectory
+//! file, the feed the mapping stage publishes to, and the map files written beside the
+//! run's dump when it ends (temp file + rename).
 
 use std::path::Path;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{self, Receiver, SyncSender};
-use std::sync::{Arc, Condvar, Mutex, PoisonError};
+use std::sync::mpsc::{self, SyncSender};
+use std::sync::{Arc, Mutex};
 
-use super::localize::{self, LocalizerEvent, LocalizerInput};
+use super::localize::LocalizerEvent;
 use super::map_feed::{MapFeed, Publisher};
-use super::mapping::{
-    run_mapping, spawn_segmentation_from, MapObserver, MappedFrame, PoseSource, SegmentInput,
-};
+use super::mapping::{MapObserver, MappedFrame};
 use super::run_view::{ClassView, LiveMap, RunView};
+use super::skip_queue::{SkipQueue, DEFAULT_SKIP_QUEUE_FRAMES};
+use super::stages::{self, MapStage, PoseSink, Poses, SkipPolicy, StageInput};
 use super::trajectory_writer;
 use semlink_nn::segment::Segmenter;
 
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::trajectory::StampedPose;
 use crate::localize::TrackerConfig;
-use crate::map::{InsertConfig, Palette, RenderConfig, SemanticMapConfig, SemanticOctree, UpAxis};
+use crate::octree::{
+    InsertConfig, Palette, RenderConfig, SemanticMapConfig, SemanticOctree, UpAxis,
+};
 use crate::segment::SegmenterChoice;
 use crate::{CloudError, CloudResult};
 
@@ -39,9 +41,11 @@ pub struct MapSettings {
 /// What happens to a frame when segmentation is still busy with the one before.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum MapPolicy {
-    /// The newest frame replaces the one waiting (counted as skipped): the map stays
-    /// current and nothing upstream waits. For a live view.
+    /// Segmentation takes the oldest keyframe waiting, else the newest frame; the
+    /// frames passed over are skipped (counted): the map stays current, its keyframes
+    /// are all in it, and nothing upstream waits. For a live view (`skip_queue`).
     #[default]
+    #[value(alias = "keyframes-first")]
     Newest,
     /// Every frame is segmented and fused: the run's worker (and so the acks) waits
     /// for segmentation. For a complete map of a recorded or slow stream.
@@ -50,87 +54,6 @@ pub enum MapPolicy {
 
 /// Frames the localizer may hold before the worker waits (and with it the acks).
 pub const LOCALIZER_QUEUE: usize = 8;
-
-/// One waiting item; a newer one replaces it.
-pub struct LatestSlot<T> {
-    state: Mutex<(Option<T>, bool)>,
-    ready: Condvar,
-}
-
-impl<T> Default for LatestSlot<T> {
-    fn default() -> Self {
-        Self {
-            state: Mutex::new((None, false)),
-            ready: Condvar::new(),
-        }
-    }
-}
-
-impl<T> LatestSlot<T> {
-    /// Waits until the slot is empty (or closed), then puts `item`.
-    pub fn put_when_empty(&self, item: T) {
-        let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
-        while s.0.is_some() && !s.1 {
-            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
-        }
-        s.0 = Some(item);
-        self.ready.notify_all();
-    }
-
-    /// Puts `item`; returns the one it replaced.
-    pub fn put(&self, item: T) -> Option<T> {
-        let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
-        let old = s.0.replace(item);
-        self.ready.notify_one();
-        old
-    }
-
-    /// No more items: `take` returns `None` once the slot is empty.
-    pub fn close(&self) {
-        self.state.lock().unwrap_or_else(PoisonError::into_inner).1 = true;
-        self.ready.notify_all();
-    }
-
-    pub fn is_full(&self) -> bool {
-        self.state
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .0
-            .is_some()
-    }
-
-    /// Waits for an item; `None` when closed and empty.
-    pub fn take(&self) -> Option<T> {
-        let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
-        loop {
-            if let Some(item) = s.0.take() {
-                // A producer may be waiting for the slot to empty.
-                self.ready.notify_all();
-                return Some(item);
-            }
-            if s.1 {
-                return None;
-            }
-            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
-        }
-    }
-}
-
-/// Where the worker sends each stored frame.
-pub struct LiveInputs {
-    pub localizer: SyncSender<LocalizerInput>,
-    pub segmentation: Option<Arc<LatestSlot<SegmentInput>>>,
-    pub policy: MapPolicy,
-}
-
-/// The inputs close the slot when dropped, so that segmentation and mapping end.
-impl Drop for LiveInputs {
-    fn drop(&mut self) {
-        if let Some(slot) = &self.segmentation {
-            slot.close();
-        }
-    }
-}
 
 /// The live map a run starts with (empty, with the segmenter's classes), and the
 /// segmenter for [`spawn`].
@@ -161,7 +84,7 @@ pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segment
     Ok((
         LiveMap {
             mapper,
-            frames: Arc::new(LatestSlot::default()),
+            frames: Arc::new(SkipQueue::new(DEFAULT_SKIP_QUEUE_FRAMES)),
             feed: Arc::new(MapFeed::default()),
             classes,
             resolution_m: settings.resolution_m,
@@ -170,140 +93,123 @@ pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segment
     ))
 }
 
-/// Starts the run's localization (and with `map`, segmentation and mapping) threads.
+/// Starts the run's stages (`stages`): localization, and with `map` segmentation and
+/// mapping; the worker feeds the returned input. The threads end when it is dropped.
 pub fn spawn(
     view: Arc<RunView>,
     map: Option<(&MapSettings, Box<dyn Segmenter>)>,
-) -> CloudResult<LiveInputs> {
+) -> CloudResult<StageInput> {
     let internal = |e: std::io::Error| CloudError::Internal(format!("cannot start a thread: {e}"));
-    let loc = localize::spawn(TrackerConfig::default(), LOCALIZER_QUEUE).map_err(internal)?;
     let (traj_tx, traj_rx) = mpsc::sync_channel(LOCALIZER_QUEUE);
     let earlier = earlier_poses(&view.dir);
     for p in &earlier {
         view.push_pose(*p);
     }
     trajectory_writer::spawn(view.dir.clone(), traj_rx, earlier.clone()).map_err(internal)?;
-    let policy = map.as_ref().map_or(MapPolicy::default(), |(m, _)| m.policy);
-    let (segmentation, poses) = match (map, &view.map) {
-        (Some((settings, segmenter)), Some(live)) => {
-            let slot = Arc::clone(&live.frames);
-            let (pose_tx, pose_rx) = mpsc::channel();
-            let frames = std::iter::from_fn({
-                let slot = Arc::clone(&slot);
-                move || slot.take()
-            });
-            let (scans, _seg) = spawn_segmentation_from(
-                segmenter,
-                settings.max_depth_m,
-                settings.resolution_m,
-                frames,
-                1,
-                true,
-            )
-            .map_err(internal)?;
-            let mapper = Arc::clone(&live.mapper);
-            let mut observer = LiveObserver {
+    let map = match (map, &view.map) {
+        (Some((settings, segmenter)), Some(live)) => Some(MapStage {
+            segmenter,
+            mapper: Arc::clone(&live.mapper),
+            queue: Arc::clone(&live.frames),
+            policy: match settings.policy {
+                MapPolicy::Newest => SkipPolicy::KeyframesFirst,
+                MapPolicy::EveryFrame => SkipPolicy::EveryFrame,
+            },
+            max_depth_m: settings.max_depth_m,
+            resolution_m: settings.resolution_m,
+            observer: Box::new(LiveObserver {
                 view: Arc::clone(&view),
                 publisher: Publisher::new(Arc::clone(&live.feed)),
-            };
-            std::thread::Builder::new()
-                .name("mapping".into())
-                .spawn(move || {
-                    super::priority::background_thread();
-                    let poses = PoseSource::Localizer(pose_rx);
-                    if let Err(e) = run_mapping(&mapper, scans, poses, &mut observer, false) {
-                        tracing::error!(error = %e, "the run's mapping thread stopped");
-                    }
-                })
-                .map_err(internal)?;
-            (Some(slot), Some(pose_tx))
-        }
-        _ => (None, None),
+            }),
+            on_skip: Box::new({
+                let view = Arc::clone(&view);
+                move |n| view.skipped_segmentation(n)
+            }),
+            background: true,
+            keep_frames: false,
+        }),
+        _ => None,
     };
-    spawn_tee(Arc::clone(&view), loc.events, traj_tx, poses, earlier).map_err(internal)?;
-    Ok(LiveInputs {
-        localizer: loc.input,
-        segmentation,
-        policy,
-    })
+    let poses = Poses::Tracked {
+        tracker: TrackerConfig::default(),
+        queue: LOCALIZER_QUEUE,
+    };
+    let sink = LivePoses {
+        view,
+        trajectory: Some(traj_tx),
+        anchored: Vec::new(),
+        earlier,
+    };
+    // The worker does not wait for the threads: they end when its input drops.
+    let (input, _threads) = stages::start(poses, map, sink)?;
+    Ok(input)
 }
 
 /// A keyframe index and `keyframe_from_camera`: where a pose hangs from.
 type Anchor = (usize, nalgebra::Isometry3<f64>);
 
-/// The localizer's events to the trajectory file, the run's view and the mapper. The
-/// mapper's channel is unbounded (poses are small) so that a slow map never holds up
-/// the tracker. After a loop closure the view's trajectory follows the moved
-/// keyframes (each pose hangs from its keyframe), as the map does.
-fn spawn_tee(
+/// The localizer's events to the trajectory file and the run's view. After a loop
+/// closure the view's trajectory follows the moved keyframes (each pose hangs from its
+/// keyframe), as the map does.
+struct LivePoses {
     view: Arc<RunView>,
-    events: Receiver<LocalizerEvent>,
-    trajectory: SyncSender<LocalizerEvent>,
-    mapper: Option<mpsc::Sender<LocalizerEvent>>,
+    trajectory: Option<SyncSender<LocalizerEvent>>,
+    /// This worker's poses with the keyframe each hangs from.
+    anchored: Vec<(StampedPose, Option<Anchor>)>,
     earlier: Vec<StampedPose>,
-) -> std::io::Result<()> {
-    std::thread::Builder::new()
-        .name("poses".into())
-        .spawn(move || {
-            let mut trajectory = Some(trajectory);
-            let mut mapper = mapper;
-            // This worker's poses with the keyframe each hangs from.
-            let mut anchored: Vec<(StampedPose, Option<Anchor>)> = Vec::new();
-            for event in events {
-                match &event {
-                    LocalizerEvent::Pose(p) => {
-                        view.track_ms.push(p.ms);
-                        view.metrics.stage_time("track", p.ms * 1e-3);
-                        match p.world_from_camera {
-                            Some(w) => {
-                                view.counts.tracked.fetch_add(1, Ordering::Relaxed);
-                                let pose = StampedPose {
-                                    stamp_ns: p.stamp_ns,
-                                    world_from_camera: w,
-                                };
-                                view.push_pose(pose);
-                                anchored.push((pose, p.anchor));
-                            }
-                            None => {
-                                view.counts.lost.fetch_add(1, Ordering::Relaxed);
-                            }
-                        }
+}
+
+impl PoseSink for LivePoses {
+    fn event(&mut self, event: &LocalizerEvent) {
+        let view = &self.view;
+        match event {
+            LocalizerEvent::Pose(p) => {
+                view.track_ms.push(p.ms);
+                view.metrics.stage_time("track", p.ms * 1e-3);
+                match p.world_from_camera {
+                    Some(w) => {
+                        view.counts.tracked.fetch_add(1, Ordering::Relaxed);
+                        let pose = StampedPose {
+                            stamp_ns: p.stamp_ns,
+                            world_from_camera: w,
+                        };
+                        view.push_pose(pose);
+                        self.anchored.push((pose, p.anchor));
                     }
-                    LocalizerEvent::KeyframesMoved(keyframes) => {
-                        for (pose, anchor) in &mut anchored {
-                            let moved = anchor.and_then(|(k, keyframe_from_camera)| {
-                                keyframes
-                                    .get(k)
-                                    .map(|kf| kf.world_from_camera * keyframe_from_camera)
-                            });
-                            if let Some(w) = moved {
-                                pose.world_from_camera = w;
-                            }
-                        }
-                        let all = earlier
-                            .iter()
-                            .copied()
-                            .chain(anchored.iter().map(|(p, _)| *p));
-                        view.replace_trajectory(all.collect());
-                    }
-                    LocalizerEvent::Finished { trajectory, .. } => {
-                        let all = earlier.iter().chain(trajectory).copied().collect();
-                        view.replace_trajectory(all);
-                    }
-                }
-                if let Some(tx) = &mapper {
-                    if tx.send(event.clone()).is_err() {
-                        mapper = None;
-                    }
-                }
-                if let Some(tx) = &trajectory {
-                    if tx.send(event).is_err() {
-                        trajectory = None;
+                    None => {
+                        view.counts.lost.fetch_add(1, Ordering::Relaxed);
                     }
                 }
             }
-        })?;
-    Ok(())
+            LocalizerEvent::KeyframesMoved(keyframes) => {
+                for (pose, anchor) in &mut self.anchored {
+                    let moved = anchor.and_then(|(k, keyframe_from_camera)| {
+                        keyframes
+                            .get(k)
+                            .map(|kf| kf.world_from_camera * keyframe_from_camera)
+                    });
+                    if let Some(w) = moved {
+                        pose.world_from_camera = w;
+                    }
+                }
+                let all = self
+                    .earlier
+                    .iter()
+                    .copied()
+                    .chain(self.anchored.iter().map(|(p, _)| *p));
+                view.replace_trajectory(all.collect());
+            }
+            LocalizerEvent::Finished { trajectory, .. } => {
+                let all = self.earlier.iter().chain(trajectory).copied().collect();
+                view.replace_trajectory(all);
+            }
+        }
+        if let Some(tx) = &self.trajectory {
+            if tx.send(event.clone()).is_err() {
+                self.trajectory = None;
+            }
+        }
+    }
 }
 
 /// Poses a run resumed from disk had tracked before (its `trajectory.txt`). The
@@ -398,33 +304,4 @@ fn write_map_files(map: &SemanticOctree, dir: &Path) -> CloudResult<()> {
         map.write_top_down_png(p, &live_render(map)).map(|_| ())
     })?;
     atomic("map.semlink", &|p| map.save(p))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_newest_item_wins_and_close_ends_the_taker() {
-        let slot = Arc::new(LatestSlot::default());
-        assert_eq!(slot.put(1), None);
-        assert_eq!(slot.put(2), Some(1), "the older one is handed back");
-        assert!(slot.is_full());
-        assert_eq!(slot.take(), Some(2));
-        let taker = {
-            let slot = Arc::clone(&slot);
-            std::thread::spawn(move || {
-                let mut got = Vec::new();
-                while let Some(v) = slot.take() {
-                    got.push(v);
-                }
-                got
-            })
-        };
-        std::thread::sleep(std::time::Duration::from_millis(20));
-        slot.put(3);
-        std::thread::sleep(std::time::Duration::from_millis(20));
-        slot.close();
-        assert_eq!(taker.join().unwrap(), vec![3]);
-    }
 }

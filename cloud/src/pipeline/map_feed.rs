@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::map::SemanticOctree;
+use crate::octree::SemanticOctree;
 
 /// How often the mapping thread publishes the map's changes (at most).
 pub const PUBLISH_EVERY: Duration = Duration::from_millis(250);
@@ -171,7 +171,7 @@ impl Publisher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{InsertConfig, SemanticMapConfig};
+    use crate::octree::{InsertConfig, SemanticMapConfig};
     use nalgebra::Point3;
 
     fn hit(map: &mut SemanticOctree, x: f32) {

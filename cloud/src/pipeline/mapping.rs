@@ -1,12 +1,10 @@
-//! The segmentation and mapping threads (the paper's Section III-D), beside localization:
-//! decoded frames go to the tracker and to the segmenter at once; the mapper takes each
-//! frame's labelled scan and its pose, both in frame order, and inserts it. Offline the
-//! channels are bounded throughout (a slow stage slows its feeder); the live service feeds
-//! segmentation from a newest-wins slot instead (`live_map`), so that it never holds up
-//! tracking. A [`MapObserver`] sees the map after each frame: the live service publishes
-//! it from there.
+//! The segmentation and mapping stages (the paper's Section III-D), beside localization
+//! (composed in `stages`): decoded frames go to the tracker and to the segmenter at once;
+//! the mapper takes each frame's labelled scan and its pose, both in frame order, and
+//! inserts it. A [`MapObserver`] sees the map after each frame: the live service
+//! publishes it from there.
 
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -40,36 +38,6 @@ pub struct SegmentedFrame {
     /// Frame received → its labelled scan ready (queueing + segmentation).
     pub labelled_after_ms: f64,
     pub received: Instant,
-}
-
-pub struct Segmentation {
-    pub input: SyncSender<SegmentInput>,
-    pub output: Receiver<CloudResult<SegmentedFrame>>,
-    pub thread: JoinHandle<()>,
-}
-
-/// Starts the segmentation thread: one labelled scan (or the error) per input frame, in
-/// order; it ends when `input` is dropped.
-pub fn spawn_segmentation(
-    segmenter: Box<dyn Segmenter>,
-    max_depth_m: f64,
-    voxel_m: f64,
-    capacity: usize,
-) -> std::io::Result<Segmentation> {
-    let (input, rx) = mpsc::sync_channel::<SegmentInput>(capacity);
-    let (output, thread) = spawn_segmentation_from(
-        segmenter,
-        max_depth_m,
-        voxel_m,
-        rx.into_iter(),
-        capacity,
-        false,
-    )?;
-    Ok(Segmentation {
-        input,
-        output,
-        thread,
-    })
 }
 
 /// The segmentation thread over any source of frames (a channel, the live slot); it
@@ -200,30 +168,6 @@ fn lock(mapper: &SharedMapper) -> std::sync::MutexGuard<'_, Mapper> {
 
 /// How often an idle mapping thread tells its observer.
 const IDLE_TICK: Duration = Duration::from_millis(250);
-
-/// Starts the mapping thread; it returns the map when the segmentation output ends.
-pub fn spawn_mapping(
-    mapper: Mapper,
-    scans: Receiver<CloudResult<SegmentedFrame>>,
-    poses: PoseSource,
-) -> std::io::Result<JoinHandle<CloudResult<MappingResult>>> {
-    let shared = Arc::new(Mutex::new(mapper));
-    std::thread::Builder::new()
-        .name("mapping".into())
-        .spawn(move || {
-            let run = run_mapping(&shared, scans, poses, &mut NoObserver, true)?;
-            let mapper = Arc::try_unwrap(shared)
-                .map_err(|_| CloudError::Internal("the map is still shared".into()))?
-                .into_inner()
-                .unwrap_or_else(PoisonError::into_inner);
-            Ok(MappingResult {
-                mapper,
-                frames: run.frames,
-                trajectory: run.trajectory,
-                loops_closed: run.loops_closed,
-            })
-        })
-}
 
 /// What a mapping run gives besides the map.
 pub struct MappingRun {

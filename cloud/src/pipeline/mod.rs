@@ -19,6 +19,8 @@ pub mod offline_map;
 pub mod priority;
 pub mod replay;
 pub mod run_view;
+pub mod skip_queue;
+pub mod stages;
 pub mod trajectory_writer;
 
 use std::collections::HashMap;
@@ -37,9 +39,9 @@ use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::session::SessionStats;
 use crate::{CloudError, CloudResult};
-use live_map::{LiveInputs, MapPolicy, MapSettings};
-use mapping::SegmentInput;
+use live_map::MapSettings;
 use run_view::RunView;
+use stages::StageInput;
 
 /// Finished runs whose view (and live map) stays in memory for the API; older ones
 /// are forgotten (their files stay on disk).
@@ -257,7 +259,7 @@ struct RunWorker {
     decoder: Option<(Arc<SessionFormat>, FrameDecoder)>,
     aligner: FrameAligner,
     recorder: DumpRecorder,
-    live: Option<LiveInputs>,
+    live: Option<StageInput>,
     view: Arc<RunView>,
     last_sequence: Arc<AtomicU64>,
     /// The lowest sequence answered RETRY and not stored since, and the session
@@ -312,11 +314,7 @@ impl RunWorker {
                 continue;
             }
             let Ok(frame) = dump.load(i) else { continue };
-            let input = localize::LocalizerInput {
-                frame,
-                intrinsics: intrinsics.clone(),
-            };
-            if live.localizer.send(input).is_err() {
+            if live.track_only(frame, &intrinsics).is_err() {
                 return;
             }
             self.view.counts.received.fetch_add(1, Ordering::Relaxed);
@@ -463,28 +461,7 @@ impl RunWorker {
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
             if let Some(live) = &self.live {
-                if let Some(slot) = &live.segmentation {
-                    let input = SegmentInput {
-                        frame: Arc::new(pair.clone()),
-                        intrinsics: decoded.intrinsics.clone(),
-                        received,
-                    };
-                    match live.policy {
-                        MapPolicy::Newest => {
-                            if slot.put(input).is_some() {
-                                let skipped = &self.view.counts.skipped_segmentation;
-                                skipped.fetch_add(1, Ordering::Relaxed);
-                                self.metrics.stage_skip("segmentation");
-                            }
-                        }
-                        MapPolicy::EveryFrame => slot.put_when_empty(input),
-                    }
-                }
-                let input = localize::LocalizerInput {
-                    frame: pair,
-                    intrinsics: decoded.intrinsics.clone(),
-                };
-                if live.localizer.send(input).is_err() {
+                if live.feed(pair, &decoded.intrinsics, received).is_err() {
                     tracing::error!(
                         "the localization thread has ended; frames are no longer tracked"
                     );

@@ -2,15 +2,17 @@
 //! cloud would receive it) and the localization thread, offline.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use serde::Serialize;
 
 use semlink_rgbd::tum::TumDump;
 
 use super::error_plot::PlotEvents;
-use super::localize::{spawn, LocalizerEvent, LocalizerInput};
+use super::localize::LocalizerEvent;
 use super::replay::{frame_bar, percentile, spawn_decoder};
 pub use super::replay::{ColourPath, FrameSelection, TrackCodec};
+use super::stages::{self, PoseSink, Poses};
 use crate::localize::evaluate::{evaluate, per_frame_errors, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::tracker::{LostFrame, TrackState, TrackerConfig};
 use crate::localize::trajectory::{write_tum, StampedPose};
@@ -67,53 +69,43 @@ pub fn track_dump(
     let groundtruth: Option<Vec<StampedPose>> = dump
         .groundtruth()
         .map(|gt| gt.iter().map(StampedPose::from).collect());
-    let loc = spawn(cfg, 4).map_err(|e| CloudError::Internal(e.to_string()))?;
-    let bar = frame_bar(progress, n, "tracked");
-    // Decode on that thread while the tracker works on the previous frame.
-    let feeder = {
-        let input = loc.input;
-        let intrinsics = intrinsics.clone();
-        spawn_decoder(dump, colour, indices, move |frame| {
-            input
-                .send(LocalizerInput {
-                    frame,
-                    intrinsics: intrinsics.clone(),
-                })
-                .is_ok()
-        })?
+    let collector = TrackCollector {
+        bar: frame_bar(progress, n, "tracked"),
+        ..TrackCollector::default()
     };
-    let mut times = Vec::new();
-    let mut states = Vec::new();
-    let mut events = PlotEvents::default();
-    let mut finished = None;
-    for event in loc.events.iter() {
-        match event {
-            LocalizerEvent::Pose(p) => {
-                times.push(p.ms);
-                states.push(p.state);
-                events.note(&p);
-                if let Some(b) = &bar {
-                    b.inc(1);
-                }
-            }
-            LocalizerEvent::KeyframesMoved(_) => {}
-            LocalizerEvent::Finished {
-                trajectory,
-                keyframes,
-                lost,
-                loops_closed,
-            } => finished = Some((trajectory, keyframes, lost, loops_closed)),
-        }
-    }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    let poses = Poses::Tracked {
+        tracker: cfg,
+        queue: 4,
+    };
+    let (input, stages) = stages::start(poses, None, collector)?;
+    // Decode on that thread while the tracker works on the previous frame.
+    let feeder = spawn_decoder(dump, colour, indices, move |frame| {
+        input.feed(frame, &intrinsics, Instant::now()).is_ok()
+    })?;
     let unreadable = feeder
         .join()
         .map_err(|_| CloudError::Internal("the decode thread panicked".into()))??;
-    let _ = loc.thread.join();
-    let (trajectory, keyframes, mut lost, loops_closed) = finished
-        .ok_or_else(|| CloudError::Internal("the localization thread ended early".into()))?;
+    let TrackCollector {
+        mut times,
+        states,
+        events,
+        finished,
+        bar,
+    } = stages.join()?.sink;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let Some(LocalizerEvent::Finished {
+        trajectory,
+        keyframes,
+        mut lost,
+        loops_closed,
+    }) = finished
+    else {
+        return Err(CloudError::Internal(
+            "the localization thread ended early".into(),
+        ));
+    };
     lost.extend(unreadable);
     lost.sort_by_key(|l| l.stamp_ns);
     write_tum(
@@ -153,6 +145,34 @@ pub fn track_dump(
         plot,
         trajectory,
     })
+}
+
+/// `track`'s view of the localizer: times, states and events per frame, the end.
+#[derive(Default)]
+struct TrackCollector {
+    times: Vec<f64>,
+    states: Vec<TrackState>,
+    events: PlotEvents,
+    /// The localizer's `Finished` event.
+    finished: Option<LocalizerEvent>,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl PoseSink for TrackCollector {
+    fn event(&mut self, event: &LocalizerEvent) {
+        match event {
+            LocalizerEvent::Pose(p) => {
+                self.times.push(p.ms);
+                self.states.push(p.state);
+                self.events.note(p);
+                if let Some(b) = &self.bar {
+                    b.inc(1);
+                }
+            }
+            LocalizerEvent::KeyframesMoved(_) => {}
+            LocalizerEvent::Finished { .. } => self.finished = Some(event.clone()),
+        }
+    }
 }
 
 impl TrackReport {

@@ -3,25 +3,27 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc::TrySendError;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use serde::Serialize;
 
 use semlink_rgbd::tum::TumDump;
 
-use super::localize::{spawn, LocalizerInput};
-use super::mapping::{spawn_mapping, spawn_segmentation, MappingResult, PoseSource, SegmentInput};
+use super::mapping::{MappingResult, NoObserver};
 use super::replay::{
     frame_bar, percentile, spawn_paced_decoder, ColourPath, H264Args, LearnedArgs, Pace, Speed,
     TrackCodec,
 };
+use super::skip_queue::{SkipQueue, DEFAULT_SKIP_QUEUE_FRAMES};
+use super::stages::{self, MapStage, NoPoses, Poses, SkipPolicy};
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::trajectory::{write_tum, StampedPose};
 use crate::localize::TrackerConfig;
-use crate::map::{InsertConfig, Palette, RenderConfig, SemanticMapConfig, SemanticOctree, UpAxis};
+use crate::octree::{
+    InsertConfig, Palette, RenderConfig, SemanticMapConfig, SemanticOctree, UpAxis,
+};
 use crate::segment::SegmenterChoice;
 use crate::{CloudError, CloudResult};
 
@@ -175,20 +177,11 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CloudError::Internal(format!("creating {}: {e}", args.out.display())))?;
 
-    // One frame waiting at most when paced like a robot: latency stays bounded.
-    let seg_queue = if args.pace == Pace::Recorded { 1 } else { 4 };
-    let seg = spawn_segmentation(segmenter, args.max_depth_m, args.resolution_m, seg_queue)
-        .map_err(|e| CloudError::Internal(e.to_string()))?;
-    let (loc_input, poses, loc_thread) = match args.poses {
-        PoseChoice::Track => {
-            let loc = spawn(TrackerConfig::default(), 4)
-                .map_err(|e| CloudError::Internal(e.to_string()))?;
-            (
-                Some(loc.input),
-                PoseSource::Localizer(loc.events),
-                Some(loc.thread),
-            )
-        }
+    let poses = match args.poses {
+        PoseChoice::Track => Poses::Tracked {
+            tracker: TrackerConfig::default(),
+            queue: 4,
+        },
         PoseChoice::Groundtruth => {
             let gt = groundtruth.clone().ok_or_else(|| {
                 CloudError::Internal(format!(
@@ -196,70 +189,68 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
                     args.dump.display()
                 ))
             })?;
-            (None, PoseSource::Given(associate_poses(&dump, &gt)), None)
+            Poses::Given(associate_poses(&dump, &gt))
         }
     };
-    let mapping = spawn_mapping(mapper, seg.output, poses)
-        .map_err(|e| CloudError::Internal(e.to_string()))?;
-    let bar = frame_bar(progress, n, "decoded");
-    let seg_input = seg.input;
-    let k = intrinsics.clone();
-    let bar_feed = bar.clone();
     let not_segmented = Arc::new(AtomicUsize::new(0));
-    let skipped = Arc::clone(&not_segmented);
-    let pace = args.pace;
+    let shared = Arc::new(Mutex::new(mapper));
+    let map = MapStage {
+        segmenter,
+        mapper: Arc::clone(&shared),
+        queue: Arc::new(SkipQueue::new(DEFAULT_SKIP_QUEUE_FRAMES)),
+        // As frames come from a robot: every frame is tracked, but when segmentation
+        // is behind, frames are skipped by the live service's policy rather than
+        // queued (bounded latency). As fast as the threads go: every frame.
+        policy: match args.pace {
+            Pace::Recorded => SkipPolicy::KeyframesFirst,
+            Pace::Fast => SkipPolicy::EveryFrame,
+        },
+        max_depth_m: args.max_depth_m,
+        resolution_m: args.resolution_m,
+        observer: Box::new(NoObserver),
+        on_skip: Box::new({
+            let skipped = Arc::clone(&not_segmented);
+            move |n| {
+                skipped.fetch_add(n, Ordering::Relaxed);
+            }
+        }),
+        background: false,
+        keep_frames: true,
+    };
+    let (input, stages) = stages::start(poses, Some(map), NoPoses)?;
+    let bar = frame_bar(progress, n, "decoded");
+    let bar_feed = bar.clone();
+    let intrinsics_feed = intrinsics.clone();
     let colour = ColourPath::new(args.codec, args.jpeg_quality, &args.learned, &args.h264)?;
     let decoder = spawn_paced_decoder(
         dump,
         colour,
         (0..n).collect(),
-        (pace, Speed(args.speed)),
+        (args.pace, Speed(args.speed)),
         move |frame| {
-            let received = Instant::now();
-            let frame = Arc::new(frame);
-            if let Some(loc) = &loc_input {
-                let sent = loc.send(LocalizerInput {
-                    frame: (*frame).clone(),
-                    intrinsics: k.clone(),
-                });
-                if sent.is_err() {
-                    return false;
-                }
-            }
             if let Some(b) = &bar_feed {
                 b.inc(1);
             }
-            let job = SegmentInput {
-                frame,
-                intrinsics: k.clone(),
-                received,
-            };
-            match pace {
-                // As frames come from a robot: every frame is tracked, but when segmentation
-                // is behind, a frame is left out of the map rather than queued (bounded
-                // latency, as the edge drops rather than delays when its link is slow).
-                Pace::Recorded => match seg_input.try_send(job) {
-                    Ok(()) => true,
-                    Err(TrySendError::Full(_)) => {
-                        skipped.fetch_add(1, Ordering::Relaxed);
-                        true
-                    }
-                    Err(TrySendError::Disconnected(_)) => false,
-                },
-                Pace::Fast => seg_input.send(job).is_ok(),
-            }
+            input.feed(frame, &intrinsics_feed, Instant::now()).is_ok()
         },
     )?;
     let unreadable = decoder
         .join()
         .map_err(|_| CloudError::Internal("the decode thread panicked".into()))??;
-    let result = mapping
-        .join()
-        .map_err(|_| CloudError::Internal("the mapping thread panicked".into()))??;
-    let _ = seg.thread.join();
-    if let Some(t) = loc_thread {
-        let _ = t.join();
-    }
+    let run = stages
+        .join()?
+        .mapping
+        .ok_or_else(|| CloudError::Internal("the map stage did not run".into()))?;
+    let mapper = Arc::try_unwrap(shared)
+        .map_err(|_| CloudError::Internal("the map is still shared".into()))?
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner);
+    let result = MappingResult {
+        mapper,
+        frames: run.frames,
+        trajectory: run.trajectory,
+        loops_closed: run.loops_closed,
+    };
     if let Some(b) = bar {
         b.finish_and_clear();
     }

@@ -10,10 +10,10 @@ use std::time::SystemTime;
 
 use serde::Serialize;
 
-use super::live_map::LatestSlot;
 use super::map_feed::MapFeed;
 use super::mapping::{SegmentInput, SharedMapper};
 use super::replay::percentile;
+use super::skip_queue::SkipQueue;
 use crate::localize::trajectory::StampedPose;
 use crate::metrics::Metrics;
 
@@ -61,7 +61,7 @@ pub struct StageCounts {
     pub fused: AtomicU64,
     /// Stored frames the edge sent late, from its spool.
     pub late: AtomicU64,
-    /// Left out of segmentation: a newer frame replaced it while segmentation was busy.
+    /// Left out of segmentation while it was busy (keyframes first, then the newest).
     pub skipped_segmentation: AtomicU64,
     /// Segmented but not fused: the tracker had no pose for it.
     pub skipped_no_pose: AtomicU64,
@@ -78,8 +78,8 @@ pub struct ClassView {
 /// The live map of a run with `serve --map`.
 pub struct LiveMap {
     pub mapper: SharedMapper,
-    /// The frame waiting for segmentation (the newest-wins slot).
-    pub frames: Arc<LatestSlot<SegmentInput>>,
+    /// Frames waiting for segmentation.
+    pub frames: Arc<SkipQueue<SegmentInput>>,
     pub feed: Arc<MapFeed>,
     pub classes: Vec<ClassView>,
     pub resolution_m: f64,
@@ -194,6 +194,17 @@ impl RunView {
         self.finished.store(true, Ordering::Relaxed);
     }
 
+    /// Frames segmentation passed over.
+    pub fn skipped_segmentation(&self, frames: usize) {
+        if frames > 0 {
+            let n = frames as u64;
+            self.counts
+                .skipped_segmentation
+                .fetch_add(n, Ordering::Relaxed);
+            self.metrics.stage_skip("segmentation", n);
+        }
+    }
+
     pub fn mapped(&self, lag_ms: f64) {
         self.counts.fused.fetch_add(1, Ordering::Relaxed);
         self.lags_ms.push(lag_ms);
@@ -237,10 +248,7 @@ impl RunView {
             } else {
                 0
             },
-            segmentation: self
-                .map
-                .as_ref()
-                .map_or(0, |m| u64::from(m.frames.is_full())),
+            segmentation: self.map.as_ref().map_or(0, |m| m.frames.len() as u64),
         }
     }
 

@@ -1,0 +1,208 @@
+//! Frames waiting for a stage that may fall behind (segmentation in the live service),
+//! and which of them it takes next: the oldest keyframe first, then the newest frame.
+//!
+//! Keyframes go first because they are the frames the map is anchored on: the tracker
+//! makes one where the view has changed, so a skipped keyframe can leave a part of the
+//! scene out of the map, while the frames between keyframes mostly see again what their
+//! keyframe saw. Among the others the newest wins, so the map stays current. Every frame
+//! passed over is counted by the caller as skipped; what is taken comes out in frame
+//! order, which the mapping stage relies on.
+//!
+//! Whether a frame is a keyframe is known only once the tracker has seen it, which runs
+//! beside this stage: [`SkipQueue::mark_keyframe`] tags a frame still waiting.
+
+use std::collections::VecDeque;
+use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
+
+/// Frames a [`SkipQueue`] holds by default before it drops the oldest non-keyframe.
+pub const DEFAULT_SKIP_QUEUE_FRAMES: usize = 8;
+
+struct Waiting<T> {
+    stamp_ns: u64,
+    keyframe: bool,
+    item: T,
+}
+
+struct State<T> {
+    waiting: VecDeque<Waiting<T>>,
+    closed: bool,
+}
+
+pub struct SkipQueue<T> {
+    state: Mutex<State<T>>,
+    ready: Condvar,
+    capacity: usize,
+}
+
+impl<T> SkipQueue<T> {
+    /// At most `capacity` (≥ 1) frames wait.
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            state: Mutex::new(State {
+                waiting: VecDeque::new(),
+                closed: false,
+            }),
+            ready: Condvar::new(),
+            capacity: capacity.max(1),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, State<T>> {
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Adds a frame (stamps ascending); returns how many waiting frames it pushed out:
+    /// past the capacity the oldest non-keyframe goes (the oldest keyframe when all are).
+    pub fn put(&self, stamp_ns: u64, item: T) -> usize {
+        let mut s = self.lock();
+        s.waiting.push_back(Waiting {
+            stamp_ns,
+            keyframe: false,
+            item,
+        });
+        let mut dropped = 0;
+        while s.waiting.len() > self.capacity {
+            let at = s.waiting.iter().position(|w| !w.keyframe).unwrap_or(0);
+            s.waiting.remove(at);
+            dropped += 1;
+        }
+        self.ready.notify_all();
+        dropped
+    }
+
+    /// Waits until nothing is waiting (or the queue is closed), then adds the frame: the
+    /// caller goes at the stage's pace and nothing is skipped.
+    pub fn put_when_empty(&self, stamp_ns: u64, item: T) {
+        let mut s = self.lock();
+        while !s.waiting.is_empty() && !s.closed {
+            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
+        }
+        s.waiting.push_back(Waiting {
+            stamp_ns,
+            keyframe: false,
+            item,
+        });
+        self.ready.notify_all();
+    }
+
+    /// The tracker made this frame a keyframe; no effect once it has been taken.
+    pub fn mark_keyframe(&self, stamp_ns: u64) {
+        if let Some(w) = self
+            .lock()
+            .waiting
+            .iter_mut()
+            .find(|w| w.stamp_ns == stamp_ns)
+        {
+            w.keyframe = true;
+        }
+    }
+
+    /// No more frames: `take` returns `None` once none waits.
+    pub fn close(&self) {
+        self.lock().closed = true;
+        self.ready.notify_all();
+    }
+
+    pub fn len(&self) -> usize {
+        self.lock().waiting.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Waits for a frame: the oldest keyframe waiting, else the newest frame; with the
+    /// number of older frames passed over (gone for good). `None` when closed and empty.
+    pub fn take(&self) -> Option<(T, usize)> {
+        let mut s = self.lock();
+        loop {
+            if !s.waiting.is_empty() {
+                let at = s
+                    .waiting
+                    .iter()
+                    .position(|w| w.keyframe)
+                    .unwrap_or(s.waiting.len() - 1);
+                let skipped = s.waiting.drain(..at).count();
+                let taken = s.waiting.pop_front().map(|w| (w.item, skipped));
+                // A producer may be waiting for the queue to empty.
+                self.ready.notify_all();
+                return taken;
+            }
+            if s.closed {
+                return None;
+            }
+            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+
+    #[test]
+    fn the_newest_wins_when_no_keyframe_waits() {
+        let q = SkipQueue::new(8);
+        for s in 1..=4 {
+            assert_eq!(q.put(s, s), 0);
+        }
+        assert_eq!(q.take(), Some((4, 3)), "1, 2 and 3 passed over");
+        assert!(q.is_empty());
+    }
+
+    #[test]
+    fn a_waiting_keyframe_goes_first_and_frames_come_out_in_order() {
+        let q = SkipQueue::new(8);
+        for s in 1..=6 {
+            q.put(s, s);
+        }
+        q.mark_keyframe(3);
+        q.mark_keyframe(5);
+        assert_eq!(
+            q.take(),
+            Some((3, 2)),
+            "the oldest keyframe; 1 and 2 skipped"
+        );
+        assert_eq!(q.take(), Some((5, 1)), "then the next keyframe; 4 skipped");
+        assert_eq!(q.take(), Some((6, 0)), "then the newest");
+        q.mark_keyframe(6);
+        assert!(q.is_empty(), "marking a taken frame changes nothing");
+    }
+
+    #[test]
+    fn past_capacity_non_keyframes_go_first() {
+        let q = SkipQueue::new(3);
+        q.put(1, 1);
+        q.mark_keyframe(1);
+        q.put(2, 2);
+        q.put(3, 3);
+        assert_eq!(q.put(4, 4), 1, "frame 2 pushed out, not keyframe 1");
+        assert_eq!(q.len(), 3);
+        assert_eq!(q.take(), Some((1, 0)));
+        assert_eq!(q.take(), Some((4, 1)), "3 passed over");
+    }
+
+    #[test]
+    fn close_ends_the_taker_and_put_when_empty_waits_for_it() {
+        let q = Arc::new(SkipQueue::new(4));
+        let taker = {
+            let q = Arc::clone(&q);
+            std::thread::spawn(move || {
+                let mut got = Vec::new();
+                while let Some((v, skipped)) = q.take() {
+                    assert_eq!(skipped, 0);
+                    got.push(v);
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                got
+            })
+        };
+        for s in 1..=5 {
+            q.put_when_empty(s, s);
+        }
+        q.put_when_empty(6, 6);
+        q.close();
+        assert_eq!(taker.join().expect("taker"), vec![1, 2, 3, 4, 5, 6]);
+    }
+}

@@ -1,0 +1,294 @@
+//! The stages a run's frames go through once decoded and aligned, composed in this one
+//! place for every feed: `serve` (the run's worker feeds it after dedup → decode → align
+//! → record), `track` and `map` (a dump through a colour codec feeds it).
+//!
+//! - **Localization** (with loop closing and local BA on threads of their own) sees
+//!   every frame: [`StageInput::feed`] waits when it is behind.
+//! - With a map, **segmentation** takes frames from a [`SkipQueue`]: the oldest
+//!   keyframe first, then the newest frame (`SkipPolicy::KeyframesFirst`), or every
+//!   frame, the feeder waiting (`SkipPolicy::EveryFrame`).
+//! - **Mapping** fuses each labelled scan at its pose and follows loop closures.
+//! - A **poses** thread hands the localizer's events to the feeder's [`PoseSink`] (a
+//!   report, the live view, the trajectory file), tells the skip queue which frames are
+//!   keyframes, and forwards the events to mapping over an unbounded channel, so that a
+//!   slow map never holds up tracking.
+
+use std::sync::mpsc::{self, SyncSender};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use semlink_nn::segment::Segmenter;
+use semlink_proto::Intrinsics;
+use semlink_rgbd::RgbdFrame;
+
+use super::localize::{self, LocalizerEvent, LocalizerInput};
+use super::mapping::{
+    run_mapping, spawn_segmentation_from, MapObserver, MappingRun, PoseSource, SegmentInput,
+    SharedMapper,
+};
+use super::skip_queue::SkipQueue;
+use crate::localize::trajectory::StampedPose;
+use crate::localize::TrackerConfig;
+use crate::{CloudError, CloudResult};
+
+/// What segmentation does when it is behind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SkipPolicy {
+    /// The oldest keyframe waiting, else the newest frame; the rest is skipped.
+    KeyframesFirst,
+    /// Every frame; the feeder waits.
+    EveryFrame,
+}
+
+/// Where poses come from.
+pub enum Poses {
+    /// The tracker, with these settings; `queue`: frames it may hold before the feeder waits.
+    Tracked {
+        tracker: TrackerConfig,
+        queue: usize,
+    },
+    /// Given by stamp (ground truth): nothing is tracked.
+    Given(Vec<StampedPose>),
+}
+
+/// Segmentation and mapping, when the run builds a map.
+pub struct MapStage {
+    pub segmenter: Box<dyn Segmenter>,
+    pub mapper: SharedMapper,
+    pub queue: Arc<SkipQueue<SegmentInput>>,
+    pub policy: SkipPolicy,
+    pub max_depth_m: f64,
+    pub resolution_m: f64,
+    /// Sees the map after each frame (the live feed) and at the end (the map files).
+    pub observer: Box<dyn MapObserver>,
+    /// Frames segmentation passed over, as they are.
+    pub on_skip: Box<dyn Fn(usize) + Send + Sync>,
+    /// Below tracking's priority (the live service, where robots share the cores).
+    pub background: bool,
+    /// Keep every frame's record for the caller (offline: a dump is finite).
+    pub keep_frames: bool,
+}
+
+/// Sees every event of the localizer, on the poses thread, in order.
+pub trait PoseSink: Send + 'static {
+    fn event(&mut self, event: &LocalizerEvent);
+}
+
+/// A feeder that needs no poses (the offline map reads its trajectory from mapping).
+pub struct NoPoses;
+impl PoseSink for NoPoses {
+    fn event(&mut self, _event: &LocalizerEvent) {}
+}
+
+/// The localization thread has ended: nothing more is tracked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StagesEnded;
+
+/// The feeder's end. Dropping it ends the stages, localization first.
+pub struct StageInput {
+    localizer: Option<SyncSender<LocalizerInput>>,
+    segmentation: Option<(Arc<SkipQueue<SegmentInput>>, SkipPolicy)>,
+    on_skip: Option<Arc<dyn Fn(usize) + Send + Sync>>,
+}
+
+impl StageInput {
+    /// One aligned frame, received (decoded) at `received`, to every stage.
+    pub fn feed(
+        &self,
+        frame: RgbdFrame,
+        intrinsics: &Intrinsics,
+        received: Instant,
+    ) -> Result<(), StagesEnded> {
+        if let Some((queue, policy)) = &self.segmentation {
+            let stamp = frame.rgb_stamp_ns;
+            let input = SegmentInput {
+                frame: Arc::new(frame.clone()),
+                intrinsics: intrinsics.clone(),
+                received,
+            };
+            match policy {
+                SkipPolicy::KeyframesFirst => {
+                    let skipped = queue.put(stamp, input);
+                    if let (true, Some(f)) = (skipped > 0, &self.on_skip) {
+                        f(skipped);
+                    }
+                }
+                SkipPolicy::EveryFrame => queue.put_when_empty(stamp, input),
+            }
+        }
+        self.track_only(frame, intrinsics)
+    }
+
+    /// A frame for localization alone (one stored earlier, whose map is not rebuilt).
+    pub fn track_only(&self, frame: RgbdFrame, intrinsics: &Intrinsics) -> Result<(), StagesEnded> {
+        match &self.localizer {
+            Some(tx) => tx
+                .send(LocalizerInput {
+                    frame,
+                    intrinsics: intrinsics.clone(),
+                })
+                .map_err(|_| StagesEnded),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Closing the queue ends segmentation, and with it mapping, once what waits is done.
+impl Drop for StageInput {
+    fn drop(&mut self) {
+        if let Some((queue, _)) = &self.segmentation {
+            queue.close();
+        }
+    }
+}
+
+/// The running stages; [`Self::join`] waits for them after the input is dropped.
+pub struct Stages<S> {
+    localization: Option<JoinHandle<()>>,
+    poses: PosesThread<S>,
+    segmentation: Option<JoinHandle<()>>,
+    mapping: Option<JoinHandle<CloudResult<MappingRun>>>,
+}
+
+enum PosesThread<S> {
+    Running(JoinHandle<S>),
+    /// Nothing is tracked: the sink sees no event.
+    Idle(S),
+}
+
+/// What the stages leave: the sink back, and the mapping run when there was a map.
+pub struct StagesResult<S> {
+    pub sink: S,
+    pub mapping: Option<MappingRun>,
+}
+
+fn internal(e: std::io::Error) -> CloudError {
+    CloudError::Internal(format!("cannot start a thread: {e}"))
+}
+
+/// Starts the stages; feed the returned input, drop it, then join.
+pub fn start<S: PoseSink>(
+    poses: Poses,
+    map: Option<MapStage>,
+    mut sink: S,
+) -> CloudResult<(StageInput, Stages<S>)> {
+    let keyframes = map.as_ref().map(|m| Arc::clone(&m.queue));
+    let (localizer, localization, poses_thread, pose_source) = match poses {
+        Poses::Tracked { tracker, queue } => {
+            let loc = localize::spawn(tracker, queue).map_err(internal)?;
+            let (to_mapping, from_tee) = mpsc::channel::<LocalizerEvent>();
+            let mut to_mapping = map.is_some().then_some(to_mapping);
+            let events = loc.events;
+            let tee = std::thread::Builder::new()
+                .name("poses".into())
+                .spawn(move || {
+                    for event in events {
+                        if let (LocalizerEvent::Pose(p), Some(q)) = (&event, &keyframes) {
+                            if p.keyframe.is_some() {
+                                q.mark_keyframe(p.stamp_ns);
+                            }
+                        }
+                        sink.event(&event);
+                        if let Some(tx) = &to_mapping {
+                            if tx.send(event).is_err() {
+                                to_mapping = None;
+                            }
+                        }
+                    }
+                    sink
+                })
+                .map_err(internal)?;
+            (
+                Some(loc.input),
+                Some(loc.thread),
+                PosesThread::Running(tee),
+                PoseSource::Localizer(from_tee),
+            )
+        }
+        Poses::Given(given) => (
+            None,
+            None,
+            PosesThread::Idle(sink),
+            PoseSource::Given(given),
+        ),
+    };
+    let (segmentation, mapping, queue, on_skip) = match map {
+        Some(m) => {
+            let on_skip: Arc<dyn Fn(usize) + Send + Sync> = Arc::from(m.on_skip);
+            let frames = std::iter::from_fn({
+                let queue = Arc::clone(&m.queue);
+                let on_skip = Arc::clone(&on_skip);
+                move || {
+                    let (input, skipped) = queue.take()?;
+                    if skipped > 0 {
+                        on_skip(skipped);
+                    }
+                    Some(input)
+                }
+            });
+            let (scans, seg_thread) = spawn_segmentation_from(
+                m.segmenter,
+                m.max_depth_m,
+                m.resolution_m,
+                frames,
+                1,
+                m.background,
+            )
+            .map_err(internal)?;
+            let (mapper, mut observer, keep, background) =
+                (m.mapper, m.observer, m.keep_frames, m.background);
+            let mapping = std::thread::Builder::new()
+                .name("mapping".into())
+                .spawn(move || {
+                    if background {
+                        super::priority::background_thread();
+                    }
+                    run_mapping(&mapper, scans, pose_source, observer.as_mut(), keep)
+                })
+                .map_err(internal)?;
+            (
+                Some(seg_thread),
+                Some(mapping),
+                Some((m.queue, m.policy)),
+                Some(on_skip),
+            )
+        }
+        None => (None, None, None, None),
+    };
+    Ok((
+        StageInput {
+            localizer,
+            segmentation: queue,
+            on_skip,
+        },
+        Stages {
+            localization,
+            poses: poses_thread,
+            segmentation,
+            mapping,
+        },
+    ))
+}
+
+impl<S> Stages<S> {
+    /// Waits for every stage (drop the input first).
+    pub fn join(self) -> CloudResult<StagesResult<S>> {
+        let panicked = |what: &str| CloudError::Internal(format!("the {what} thread panicked"));
+        let mapping = match self.mapping {
+            Some(t) => Some(t.join().map_err(|_| panicked("mapping"))??),
+            None => None,
+        };
+        if let Some(t) = self.segmentation {
+            t.join().map_err(|_| panicked("segmentation"))?;
+        }
+        if let Some(t) = self.localization {
+            t.join().map_err(|_| panicked("localization"))?;
+        }
+        let sink = match self.poses {
+            PosesThread::Running(t) => t.join().map_err(|_| panicked("poses"))?,
+            PosesThread::Idle(sink) => sink,
+        };
+        Ok(StagesResult { sink, mapping })
+    }
+}
