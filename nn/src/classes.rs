@@ -29,7 +29,7 @@ impl ClassList {
 
     /// A `classes.txt` as the simulator writes it (`<id> <name> <r> <g> <b>` per line).
     pub fn read(path: &Path) -> NnResult<Self> {
-        let classes = semlink_sim::read_classes(path)
+        let classes = semlink_rgbd::labels::read_classes(path)
             .map_err(|e| NnError::invalid(path, e.to_string()))?
             .into_iter()
             .map(|c| SemanticClass {

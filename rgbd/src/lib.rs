@@ -8,6 +8,7 @@ pub mod color;
 pub mod depth;
 pub mod error;
 pub mod frame;
+pub mod labels;
 pub mod quality;
 /// The adaptive binary range coder under palette-rc depth and the entropy-coded codeword grid.
 mod range_coder;

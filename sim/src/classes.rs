@@ -1,11 +1,7 @@
-//! The semantic classes and `classes.txt`: one line per id, `<id> <name> <r> <g> <b>`.
+//! The simulator's semantic classes and their `classes.txt` (the format is
+//! `semlink_rgbd::labels`).
 
-use std::path::Path;
-
-use crate::{SimError, SimResult};
-
-/// Label value of a pixel with no class (no surface, or deliberately unlabelled).
-pub const UNLABELLED: u8 = 255;
+pub use semlink_rgbd::labels::{read_classes, ClassInfo, UNLABELLED};
 
 /// Semantic classes, in id order. The ceiling is labelled [`SimClass::Wall`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -19,14 +15,6 @@ pub enum SimClass {
     Person = 5,
     /// Debris on the floor, boxes, bins, plants: "other".
     Clutter = 6,
-}
-
-/// One row of the class table: id, name, display colour.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ClassInfo {
-    pub id: u8,
-    pub name: String,
-    pub rgb: [u8; 3],
 }
 
 impl SimClass {
@@ -94,44 +82,6 @@ pub fn classes_file_text() -> String {
     s
 }
 
-/// Reads `classes.txt`: ids must be 0, 1, 2, ... in order; `#` starts a comment line.
-pub fn read_classes(path: &Path) -> SimResult<Vec<ClassInfo>> {
-    let text = std::fs::read_to_string(path).map_err(|e| SimError::io(path, e))?;
-    let mut classes: Vec<ClassInfo> = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let err = |why: String| SimError::Parse {
-            path: path.to_path_buf(),
-            line: i + 1,
-            why,
-        };
-        let fields: Vec<&str> = line.split_whitespace().collect();
-        let [id, name, r, g, b] = fields[..] else {
-            return Err(err(format!(
-                "expected `id name r g b`, found {} fields",
-                fields.len()
-            )));
-        };
-        let byte = |t: &str| t.parse::<u8>().map_err(|_| err(format!("bad value `{t}`")));
-        let id = byte(id)?;
-        if usize::from(id) != classes.len() || id == UNLABELLED {
-            return Err(err(format!(
-                "expected class id {}, found {id}",
-                classes.len()
-            )));
-        }
-        classes.push(ClassInfo {
-            id,
-            name: name.to_string(),
-            rgb: [byte(r)?, byte(g)?, byte(b)?],
-        });
-    }
-    Ok(classes)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,16 +99,5 @@ mod tests {
             assert_eq!(SimClass::from_id(i as u8), Some(*c));
         }
         assert_eq!(SimClass::from_id(7), None);
-    }
-
-    #[test]
-    fn bad_lines_name_file_and_line() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("classes.txt");
-        for text in ["0 floor 1 2\n", "# c\n1 wall 1 2 3\n", "0 floor 1 2 300\n"] {
-            std::fs::write(&p, text).unwrap();
-            let msg = read_classes(&p).unwrap_err().to_string();
-            assert!(msg.contains("classes.txt:"), "{msg}");
-        }
     }
 }

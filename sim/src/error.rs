@@ -12,14 +12,6 @@ pub enum SimError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}:{line}: {why}")]
-    Parse {
-        path: PathBuf,
-        line: usize,
-        why: String,
-    },
-    #[error("{path}: {why}")]
-    Image { path: PathBuf, why: String },
     #[error("{path}: output directory is not empty (pass --force to write into it)")]
     NotEmpty { path: PathBuf },
     #[error("invalid configuration: {0}")]

@@ -1,61 +1,12 @@
 //! Label images: 8-bit grey PNGs whose pixel is a class id ([`UNLABELLED`] = none),
-//! listed in `label.txt` with the same `timestamp path` lines as `rgb.txt`.
+//! listed in `label.txt` with the same `timestamp path` lines as `rgb.txt` (the format
+//! and its readers are `semlink_rgbd::labels`), and their class histogram.
 
-use std::fs::File;
-use std::io::BufWriter;
-use std::path::Path;
-
-use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-use image::{DynamicImage, GrayImage};
-use semlink_rgbd::tum::{read_index, IndexEntry};
+pub use semlink_rgbd::labels::{
+    read_label_index, read_label_png, write_label_png, LabelImage, LABEL_DIR, LABEL_LIST,
+};
 
 use crate::classes::{SimClass, UNLABELLED};
-use crate::{SimError, SimResult};
-
-/// A per-pixel class id image.
-pub type LabelImage = GrayImage;
-
-pub const LABEL_LIST: &str = "label.txt";
-pub const LABEL_DIR: &str = "label";
-
-pub fn write_label_png(path: &Path, labels: &LabelImage) -> SimResult<()> {
-    let file = File::create(path).map_err(|e| SimError::io(path, e))?;
-    let encoder = PngEncoder::new_with_quality(
-        BufWriter::new(file),
-        CompressionType::Fast,
-        FilterType::Adaptive,
-    );
-    labels
-        .write_with_encoder(encoder)
-        .map_err(|e| SimError::Image {
-            path: path.to_path_buf(),
-            why: e.to_string(),
-        })
-}
-
-/// Reads a label PNG; anything but 8-bit greyscale is an error.
-pub fn read_label_png(path: &Path) -> SimResult<LabelImage> {
-    let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
-    let img = image::load_from_memory(&bytes).map_err(|e| SimError::Image {
-        path: path.to_path_buf(),
-        why: format!("cannot decode label image: {e}"),
-    })?;
-    match img {
-        DynamicImage::ImageLuma8(g) => Ok(g),
-        other => Err(SimError::Image {
-            path: path.to_path_buf(),
-            why: format!(
-                "expected an 8-bit greyscale label PNG, found {:?}",
-                other.color()
-            ),
-        }),
-    }
-}
-
-/// Reads `DIR/label.txt`.
-pub fn read_label_index(dump_dir: &Path) -> SimResult<Vec<IndexEntry>> {
-    Ok(read_index(&dump_dir.join(LABEL_LIST))?)
-}
 
 /// Pixels per class id in `SimClass` order, plus the unlabelled count last.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -102,23 +53,6 @@ impl ClassCounts {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn label_png_round_trips_and_rejects_other_formats() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("l.png");
-        let img = LabelImage::from_fn(5, 3, |x, y| image::Luma([((x + y) % 7) as u8]));
-        write_label_png(&p, &img).unwrap();
-        assert_eq!(read_label_png(&p).unwrap(), img);
-
-        let rgb = image::RgbImage::new(2, 2);
-        rgb.save(&p).unwrap();
-        let msg = read_label_png(&p).unwrap_err().to_string();
-        assert!(
-            msg.contains("l.png") && msg.contains("8-bit greyscale"),
-            "{msg}"
-        );
-    }
 
     #[test]
     fn counts_split_classes_and_unlabelled() {

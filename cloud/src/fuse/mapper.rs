@@ -71,6 +71,9 @@ pub struct Mapper {
     frames_inserted: usize,
     rebuilds: usize,
     reinserted_frames: usize,
+    /// What full rebuilds would have re-inserted: the kept frames at each correction.
+    kept_at_corrections: usize,
+    correction_s: f64,
 }
 
 impl Mapper {
@@ -92,6 +95,8 @@ impl Mapper {
             frames_inserted: 0,
             rebuilds: 0,
             reinserted_frames: 0,
+            kept_at_corrections: 0,
+            correction_s: 0.0,
         }
     }
 
@@ -110,6 +115,16 @@ impl Mapper {
     /// Frames re-inserted by all corrections together.
     pub fn reinserted_frames(&self) -> usize {
         self.reinserted_frames
+    }
+
+    /// Frames a rebuild of the whole map at each correction would have re-inserted.
+    pub fn full_rebuild_frames(&self) -> usize {
+        self.kept_at_corrections
+    }
+
+    /// Seconds spent correcting the map, all corrections together.
+    pub fn correction_seconds(&self) -> f64 {
+        self.correction_s
     }
 
     /// Kept scans and checkpoints.
@@ -222,6 +237,7 @@ impl Mapper {
         let Some(first_moved) = first_moved else {
             return Ok(MapUpdate::default());
         };
+        let started = std::time::Instant::now();
         let from = match self
             .checkpoints
             .iter()
@@ -251,6 +267,8 @@ impl Mapper {
         let rebuilt = self.kept.len() - from;
         self.rebuilds += 1;
         self.reinserted_frames += rebuilt;
+        self.kept_at_corrections += self.kept.len();
+        self.correction_s += started.elapsed().as_secs_f64();
         tracing::info!(
             frames = rebuilt,
             kept = self.kept.len(),

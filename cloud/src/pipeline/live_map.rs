@@ -41,7 +41,7 @@ pub struct MapSettings {
 /// What happens to a frame when segmentation is still busy with the one before.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum MapPolicy {
-    /// Segmentation takes the oldest keyframe waiting, else the newest frame; the
+    /// Segmentation takes the newest keyframe waiting, else the newest frame; the
     /// frames passed over are skipped (counted): the map stays current, its keyframes
     /// are all in it, and nothing upstream waits. For a live view (`skip_queue`).
     #[default]
@@ -164,6 +164,9 @@ impl PoseSink for LivePoses {
         let view = &self.view;
         match event {
             LocalizerEvent::Pose(p) => {
+                if p.keyframe.is_some() {
+                    view.counts.keyframes.fetch_add(1, Ordering::Relaxed);
+                }
                 view.track_ms.push(p.ms);
                 view.metrics.stage_time("track", p.ms * 1e-3);
                 match p.world_from_camera {

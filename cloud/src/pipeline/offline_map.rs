@@ -116,6 +116,12 @@ pub struct MapReport {
     pub occupied_leaves: usize,
     pub memory_bytes: usize,
     pub rebuilds_after_loop_closure: usize,
+    /// Frames those corrections re-inserted (from the last checkpoint before the
+    /// first moved frame), and what rebuilding the whole map each time would have.
+    pub reinserted_frames: usize,
+    pub full_rebuild_frames: usize,
+    /// Time spent in those corrections, all together.
+    pub correction_ms_total: f64,
     pub loops_closed: usize,
     pub trajectory_error: Option<TrajectoryError>,
     /// When the dump carries labels (the simulator's): segmentation and map accuracy.
@@ -389,6 +395,9 @@ fn finish(
         occupied_leaves: map.occupied_leaves().count(),
         memory_bytes: map.memory_bytes(),
         rebuilds_after_loop_closure: result.mapper.rebuilds(),
+        reinserted_frames: result.mapper.reinserted_frames(),
+        full_rebuild_frames: result.mapper.full_rebuild_frames(),
+        correction_ms_total: result.mapper.correction_seconds() * 1e3,
         loops_closed: result.loops_closed,
         trajectory_error,
         labels,
@@ -408,7 +417,7 @@ impl MapReport {
             "{}: {} frames, {} mapped ({} left out: segmentation behind), {} points in {} leaves ({} occupied), {:.1} MB\n\
              mapping update (frame received → in the map): median {:.1} ms, p95 {:.1} ms\n\
              segmentation median {:.1} ms, octree insertion median {:.1} ms\n\
-             loops closed {}, map rebuilds {}\n",
+             loops closed {}, map corrections {} ({} frames re-fused, {} by full rebuilds; {:.0} ms)\n",
             self.dump,
             self.frames,
             self.mapped_frames,
@@ -423,6 +432,9 @@ impl MapReport {
             self.insert_ms_median,
             self.loops_closed,
             self.rebuilds_after_loop_closure,
+            self.reinserted_frames,
+            self.full_rebuild_frames,
+            self.correction_ms_total,
         );
         if let Some(e) = &self.trajectory_error {
             s.push_str(&e.table());

@@ -11,11 +11,12 @@ use std::time::SystemTime;
 use serde::Serialize;
 
 use super::map_feed::MapFeed;
-use super::mapping::{SegmentInput, SharedMapper};
+use super::mapping::SharedMapper;
 use super::replay::percentile;
 use super::skip_queue::SkipQueue;
 use crate::localize::trajectory::StampedPose;
 use crate::metrics::Metrics;
+use crate::segment::SegmentInput;
 
 /// Mapping lags and tracking times kept for the percentiles: the last this many frames.
 pub const LAG_WINDOW: usize = 1024;
@@ -56,6 +57,7 @@ pub struct StageCounts {
     pub received: AtomicU64,
     pub tracked: AtomicU64,
     pub lost: AtomicU64,
+    pub keyframes: AtomicU64,
     pub segmented: AtomicU64,
     /// Frames whose points are in the map.
     pub fused: AtomicU64,
@@ -132,6 +134,8 @@ pub struct RunStatus {
     pub frames_segmented: u64,
     pub frames_fused: u64,
     pub frames_late: u64,
+    /// Frames the tracker made keyframes.
+    pub keyframes: u64,
     pub skipped: SkippedCounts,
     pub queue_depths: QueueDepths,
     pub mapping_lag_ms_p50: Option<f64>,
@@ -145,6 +149,8 @@ pub struct RunStatus {
 pub struct SkippedCounts {
     pub tracking: u64,
     pub segmentation: u64,
+    /// Keyframes among `segmentation` (the skip policy takes keyframes first).
+    pub segmentation_keyframes: u64,
     pub fusion_no_pose: u64,
 }
 
@@ -290,10 +296,15 @@ impl RunView {
             frames_segmented: get(&c.segmented),
             frames_fused: get(&c.fused),
             frames_late: get(&c.late),
+            keyframes: get(&c.keyframes),
             skipped: SkippedCounts {
                 // The tracker sees every stored frame: the worker waits for it.
                 tracking: 0,
                 segmentation: get(&c.skipped_segmentation),
+                segmentation_keyframes: self
+                    .map
+                    .as_ref()
+                    .map_or(0, |m| m.frames.skipped_keyframes()),
                 fusion_no_pose: get(&c.skipped_no_pose),
             },
             queue_depths: self.queue_depths(),

@@ -4,9 +4,9 @@
 //!
 //! - **Localization** (with loop closing and local BA on threads of their own) sees
 //!   every frame: [`StageInput::feed`] waits when it is behind.
-//! - With a map, **segmentation** takes frames from a [`SkipQueue`]: the oldest
-//!   keyframe first, then the newest frame (`SkipPolicy::KeyframesFirst`), or every
-//!   frame, the feeder waiting (`SkipPolicy::EveryFrame`).
+//! - With a map, **segmentation** takes frames from a [`SkipQueue`]: the newest
+//!   keyframe waiting first, then the newest frame (`SkipPolicy::KeyframesFirst`), or
+//!   every frame, the feeder waiting (`SkipPolicy::EveryFrame`).
 //! - **Mapping** fuses each labelled scan at its pose and follows loop closures.
 //! - A **poses** thread hands the localizer's events to the feeder's [`PoseSink`] (a
 //!   report, the live view, the trajectory file), tells the skip queue which frames are
@@ -23,19 +23,17 @@ use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 
 use super::localize::{self, LocalizerEvent, LocalizerInput};
-use super::mapping::{
-    run_mapping, spawn_segmentation_from, MapObserver, MappingRun, PoseSource, SegmentInput,
-    SharedMapper,
-};
+use super::mapping::{run_mapping, MapObserver, MappingRun, PoseSource, SharedMapper};
 use super::skip_queue::SkipQueue;
 use crate::localize::trajectory::StampedPose;
 use crate::localize::TrackerConfig;
+use crate::segment::{spawn_segmentation_from, SegmentInput};
 use crate::{CloudError, CloudResult};
 
 /// What segmentation does when it is behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SkipPolicy {
-    /// The oldest keyframe waiting, else the newest frame; the rest is skipped.
+    /// The newest keyframe waiting, else the newest frame; the rest is skipped.
     KeyframesFirst,
     /// Every frame; the feeder waits.
     EveryFrame,

@@ -1,7 +1,9 @@
-//! The segmentation stage's model: which segmenter the pipeline runs ([`choice`]). The
-//! network itself lives in `semlink-nn`; training it and scoring it are offline tools,
-//! in `semlink-cloud-tools`.
+//! The segmentation stage: which segmenter the pipeline runs ([`choice`]) and the
+//! thread that runs it ([`stage`]). The network itself lives in `semlink-nn`;
+//! training it and scoring it are offline tools, in `semlink-cloud-tools`.
 
 pub mod choice;
+pub mod stage;
 
 pub use choice::SegmenterChoice;
+pub use stage::{spawn_segmentation_from, SegmentInput, SegmentedFrame};

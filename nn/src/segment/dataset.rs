@@ -12,7 +12,7 @@ use super::input::{depth_tensor, rgb_u8_tensor};
 use crate::classes::ClassList;
 use crate::{NnError, NnResult};
 
-pub use semlink_sim::labels::LABEL_LIST as LABEL_INDEX;
+pub use semlink_rgbd::labels::LABEL_LIST as LABEL_INDEX;
 pub const CLASSES_FILE: &str = "classes.txt";
 
 /// Frames of one or more labelled dumps: `rgb` u8 `[N, 3, H, W]`, `depth` half `[N, 1, H, W]`
@@ -123,7 +123,7 @@ pub fn label_index(dir: &Path) -> NnResult<HashMap<u64, PathBuf>> {
             "no label.txt: not a labelled dump (semlink-sim writes them)",
         ));
     }
-    Ok(semlink_sim::labels::read_label_index(dir)
+    Ok(semlink_rgbd::labels::read_label_index(dir)
         .map_err(|e| NnError::Data(e.to_string()))?
         .into_iter()
         .map(|e| (e.stamp_ns, e.file))

@@ -1,0 +1,58 @@
+use super::super::keyset::KeyBox;
+use super::super::ray::KeyRay;
+use super::*;
+
+pub(super) fn ray_ends(coder: &KeyCoder, ends: &[[f32; 3]]) -> Vec<RayEnd> {
+    ends.iter()
+        .filter_map(|&end| coder.key_from_f32(end).map(|key| RayEnd { end, key }))
+        .collect()
+}
+
+#[test]
+fn walker_matches_compute_ray_keys() {
+    let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rand = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        (rng >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for res in [0.05, 0.02, 0.1] {
+        let coder = KeyCoder::new(res);
+        let o = [0.3f32, -0.2, 1.1];
+        let mut ends: Vec<[f32; 3]> = (0..3000)
+            .map(|_| [0, 1, 2].map(|_| (rand() * 6.0 - 3.0) as f32))
+            .collect();
+        // Axis-aligned, diagonal and degenerate rays too.
+        ends.extend([
+            [0.3, -0.2, 2.5],
+            [0.3, 1.0, 1.1],
+            [1.3, 0.8, 2.1],
+            o,
+            [0.31, -0.2, 1.1],
+        ]);
+        let mut expected = Vec::new();
+        let mut ray = KeyRay::new();
+        let mut set = std::collections::HashSet::new();
+        for e in &ends {
+            ray.compute(&coder, o, *e);
+            for k in ray.keys() {
+                if set.insert(*k) {
+                    expected.push(*k);
+                }
+            }
+        }
+        let mut bbox = KeyBox::around(coder.key_from_f32(o).expect("in tree"));
+        for e in &ends {
+            bbox.include(coder.key_from_f32(*e).expect("in tree"));
+        }
+        let mut seen = KeyBits::default();
+        seen.reset(bbox.grown(1));
+        let mut got = Vec::new();
+        cast_rays(&coder, o, &ray_ends(&coder, &ends), &mut seen, &mut got);
+        let got_set: std::collections::HashSet<VoxelKey> = got.iter().copied().collect();
+        assert_eq!(got.len(), got_set.len(), "a cell listed twice");
+        assert_eq!(got_set, set, "at {res} m");
+        seen.clear(&got);
+    }
+}

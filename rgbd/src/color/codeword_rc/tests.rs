@@ -1,0 +1,159 @@
+use super::*;
+
+/// A grid with smooth regions of repeated codes, like a VQ encoder's.
+fn grid(w: u16, h: u16, bits: u8, shift: u16) -> CodewordGrid {
+    let mask = (1u32 << bits) - 1;
+    let indices = (0..usize::from(w) * usize::from(h))
+        .map(|i| {
+            let (x, y) = ((i % usize::from(w)) as u16, (i / usize::from(w)) as u16);
+            let region = u32::from((x + shift) / 4) * 7 + u32::from(y / 3) * 13;
+            ((region.wrapping_mul(2_654_435_761) >> 7) & mask) as u16
+        })
+        .collect();
+    CodewordGrid::new(w, h, bits, indices).expect("grid")
+}
+
+#[test]
+fn intra_and_temporal_grids_round_trip_and_shrink() {
+    for bits in [1u8, 3, 8, 10, 16] {
+        let a = grid(40, 30, bits, 0);
+        let b = grid(40, 30, bits, 1);
+        let intra = encode(&a, None);
+        let inter = encode(&b, Some(&a));
+        assert_eq!(is_temporal(&intra), Some(false));
+        assert_eq!(is_temporal(&inter), Some(true));
+        let shape = (40, 30, bits);
+        assert_eq!(decode(&intra, shape, None).expect("intra"), a);
+        assert_eq!(decode(&inter, shape, Some(&a)).expect("inter"), b);
+        let packed = a.pack().len();
+        assert!(
+            intra.len() < packed,
+            "bits {bits}: {} vs {packed}",
+            intra.len()
+        );
+        if bits >= 8 {
+            assert!(
+                inter.len() < intra.len(),
+                "bits {bits}: {} vs {}",
+                inter.len(),
+                intra.len()
+            );
+        }
+    }
+}
+
+#[test]
+fn a_temporal_grid_without_its_reference_is_refused() {
+    let (a, b) = (grid(8, 6, 8, 0), grid(8, 6, 8, 1));
+    let inter = encode(&b, Some(&a));
+    assert_eq!(
+        decode(&inter, (8, 6, 8), None),
+        Err(CodewordRcError::ReferenceLost)
+    );
+    // A reference of another shape is no reference.
+    let other = grid(6, 8, 8, 0);
+    assert_eq!(
+        decode(&inter, (8, 6, 8), Some(&other)),
+        Err(CodewordRcError::ReferenceLost)
+    );
+}
+
+#[test]
+fn another_shape_or_a_short_payload_is_refused() {
+    let a = grid(8, 6, 8, 0);
+    let data = encode(&a, None);
+    assert!(matches!(
+        decode(&data, (8, 6, 7), None),
+        Err(CodewordRcError::Shape { .. })
+    ));
+    assert!(matches!(
+        decode(&data[..3], (8, 6, 8), None),
+        Err(CodewordRcError::NoHeader(3))
+    ));
+    let big = grid(40, 30, 16, 0);
+    let data = encode(&big, None);
+    let cut = &data[..RC_HEADER_BYTES + 4];
+    assert!(matches!(
+        decode(cut, (40, 30, 16), None),
+        Err(CodewordRcError::Truncated(_))
+    ));
+}
+
+#[test]
+fn any_bytes_give_a_grid_or_an_error() {
+    let a = grid(16, 12, 8, 0);
+    let good = encode(&grid(16, 12, 8, 2), Some(&a));
+    let mut rng = 0x1234_5678_u32;
+    for round in 0..500 {
+        let mut data = good.clone();
+        for _ in 0..(1 + round % 5) {
+            rng ^= rng << 13;
+            rng ^= rng >> 17;
+            rng ^= rng << 5;
+            let i = rng as usize % data.len();
+            data[i] ^= 1 << (rng % 8);
+        }
+        if let Ok(g) = decode(&data, (16, 12, 8), Some(&a)) {
+            assert_eq!(g.indices.len(), 16 * 12);
+            assert!(g.validate().is_ok());
+        }
+    }
+}
+
+#[test]
+fn a_stream_keyframes_on_its_interval_and_on_request() {
+    let mut enc = GridStreamEncoder::new(3);
+    let grids: Vec<_> = (0..8).map(|i| grid(16, 12, 8, i)).collect();
+    let mut temporal = Vec::new();
+    let mut coded = Vec::new();
+    for (i, g) in grids.iter().enumerate() {
+        if i == 5 {
+            enc.request_keyframe();
+        }
+        let d = enc.encode(g.clone());
+        temporal.push(is_temporal(&d) == Some(true));
+        coded.push(d);
+    }
+    assert_eq!(
+        temporal,
+        [false, true, true, false, true, false, true, true]
+    );
+    let mut dec = GridStreamDecoder::default();
+    for (i, d) in coded.iter().enumerate() {
+        assert_eq!(
+            &dec.decode(d, (16, 12, 8), i as u64 + 1).expect("decodes"),
+            &grids[i]
+        );
+    }
+    // Frame 3 lost: 5 refers to 4, which was not decoded; 6 is intra again.
+    let mut dec = GridStreamDecoder::default();
+    dec.decode(&coded[0], (16, 12, 8), 1).expect("1");
+    dec.decode(&coded[1], (16, 12, 8), 2).expect("2");
+    let err = dec.decode(&coded[4], (16, 12, 8), 5).unwrap_err();
+    assert_eq!(
+        err,
+        GridStreamError::ReferenceLost {
+            sequence: 5,
+            needed: 4
+        }
+    );
+    assert_eq!(
+        dec.decode(&coded[5], (16, 12, 8), 6).expect("intra"),
+        grids[5]
+    );
+    // A re-sent frame (after a RETRY) gives its grid again; the chain holds.
+    assert_eq!(
+        dec.decode(&coded[5], (16, 12, 8), 6).expect("again"),
+        grids[5]
+    );
+    assert_eq!(
+        dec.decode(&coded[6], (16, 12, 8), 7).expect("next"),
+        grids[6]
+    );
+    // The plain packed format still decodes, and references nothing.
+    assert_eq!(
+        dec.decode(&grids[0].pack(), (16, 12, 8), 9)
+            .expect("packed"),
+        grids[0]
+    );
+}
