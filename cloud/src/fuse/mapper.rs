@@ -19,8 +19,10 @@ use crate::CloudResult;
 /// Kept frames between two map checkpoints, at first; the spacing doubles each time
 /// [`MAX_MAP_CHECKPOINTS`] would be passed, so a long run holds a bounded number.
 pub const CHECKPOINT_EVERY_FRAMES: usize = 16;
-/// Checkpoints (each a copy of the map) held at most.
+/// Checkpoints (each a copy of the map) held at most ...
 pub const MAX_MAP_CHECKPOINTS: usize = 12;
+/// ... and the memory they may take together: a large map keeps fewer, farther apart.
+pub const MAX_CHECKPOINT_BYTES: usize = 256 << 20;
 
 /// Where a frame is: its pose, and the keyframe it was tracked against (when the poses come
 /// from the tracker; ground-truth poses never move).
@@ -189,15 +191,18 @@ impl Mapper {
     }
 
     /// With the first `k` kept frames in the map: a checkpoint after every
-    /// `checkpoint_every`-th; past [`MAX_MAP_CHECKPOINTS`], every other one goes (the
-    /// first stays) and the spacing doubles.
+    /// `checkpoint_every`-th; past [`MAX_MAP_CHECKPOINTS`] or [`MAX_CHECKPOINT_BYTES`],
+    /// every other one goes (the first stays) and the spacing doubles.
     fn schedule_checkpoint(&mut self, k: usize) {
         if !k.is_multiple_of(self.checkpoint_every)
             || self.checkpoints.last().is_some_and(|(at, _)| *at >= k)
         {
             return;
         }
-        if self.checkpoints.len() >= MAX_MAP_CHECKPOINTS {
+        let held: usize = self.checkpoints.iter().map(|(_, c)| c.memory_bytes()).sum();
+        let full = self.checkpoints.len() >= MAX_MAP_CHECKPOINTS
+            || held + self.tree.memory_bytes() > MAX_CHECKPOINT_BYTES;
+        if full && self.checkpoints.len() > 1 {
             let every = self.checkpoint_every * 2;
             let first = self.checkpoints.first().map(|(at, _)| *at);
             self.checkpoints

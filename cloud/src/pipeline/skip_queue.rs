@@ -78,8 +78,12 @@ impl<T> SkipQueue<T> {
 
     /// Adds a frame (stamps ascending); returns how many waiting frames it pushed out:
     /// past the capacity the oldest non-keyframe goes (the oldest keyframe when all are).
+    /// Once the queue is closed (its stage has ended) the frame is dropped, counted as 1.
     pub fn put(&self, stamp_ns: u64, item: T) -> usize {
         let mut s = self.lock();
+        if s.closed {
+            return 1;
+        }
         s.waiting.push_back(Waiting {
             stamp_ns,
             keyframe: false,
@@ -97,12 +101,16 @@ impl<T> SkipQueue<T> {
         dropped
     }
 
-    /// Waits until nothing is waiting (or the queue is closed), then adds the frame: the
-    /// caller goes at the stage's pace and nothing is skipped.
+    /// Waits until nothing is waiting, then adds the frame: the caller goes at the
+    /// stage's pace and nothing is skipped. A closed queue (its stage has ended) drops
+    /// the frame at once, so a feeder never waits for a stage that is gone.
     pub fn put_when_empty(&self, stamp_ns: u64, item: T) {
         let mut s = self.lock();
         while !s.waiting.is_empty() && !s.closed {
             s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
+        }
+        if s.closed {
+            return;
         }
         s.waiting.push_back(Waiting {
             stamp_ns,
@@ -129,7 +137,8 @@ impl<T> SkipQueue<T> {
         self.lock().skipped_keyframes
     }
 
-    /// No more frames: `take` returns `None` once none waits.
+    /// No more frames: `take` returns `None` once none waits, `put` drops what it gets.
+    /// The feeder closes it when it is done, the stage when it ends (an error).
     pub fn close(&self) {
         self.lock().closed = true;
         self.ready.notify_all();
@@ -254,5 +263,9 @@ mod tests {
         q.put_when_empty(6, 6);
         q.close();
         assert_eq!(taker.join().expect("taker"), vec![1, 2, 3, 4, 5, 6]);
+        // The stage is gone: nothing waits for it, nothing piles up.
+        q.put_when_empty(7, 7);
+        assert_eq!(q.put(8, 8), 1);
+        assert!(q.is_empty());
     }
 }

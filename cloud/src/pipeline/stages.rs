@@ -161,6 +161,33 @@ pub struct StagesResult<S> {
     pub mapping: Option<MappingRun>,
 }
 
+/// The segmentation thread's frames: what the skip policy hands it. Dropped when
+/// that thread ends, for any reason, it closes the queue, so that a feeder with
+/// `SkipPolicy::EveryFrame` does not wait for a stage that has stopped (an error in
+/// segmentation or mapping ends both).
+struct QueueFrames {
+    queue: Arc<SkipQueue<SegmentInput>>,
+    on_skip: Arc<dyn Fn(usize) + Send + Sync>,
+}
+
+impl Iterator for QueueFrames {
+    type Item = SegmentInput;
+
+    fn next(&mut self) -> Option<SegmentInput> {
+        let (input, skipped) = self.queue.take()?;
+        if skipped > 0 {
+            (self.on_skip)(skipped);
+        }
+        Some(input)
+    }
+}
+
+impl Drop for QueueFrames {
+    fn drop(&mut self) {
+        self.queue.close();
+    }
+}
+
 fn internal(e: std::io::Error) -> CloudError {
     CloudError::Internal(format!("cannot start a thread: {e}"))
 }
@@ -214,17 +241,10 @@ pub fn start<S: PoseSink>(
     let (segmentation, mapping, queue, on_skip) = match map {
         Some(m) => {
             let on_skip: Arc<dyn Fn(usize) + Send + Sync> = Arc::from(m.on_skip);
-            let frames = std::iter::from_fn({
-                let queue = Arc::clone(&m.queue);
-                let on_skip = Arc::clone(&on_skip);
-                move || {
-                    let (input, skipped) = queue.take()?;
-                    if skipped > 0 {
-                        on_skip(skipped);
-                    }
-                    Some(input)
-                }
-            });
+            let frames = QueueFrames {
+                queue: Arc::clone(&m.queue),
+                on_skip: Arc::clone(&on_skip),
+            };
             let (scans, seg_thread) = spawn_segmentation_from(
                 m.segmenter,
                 m.max_depth_m,
@@ -242,7 +262,12 @@ pub fn start<S: PoseSink>(
                     if background {
                         super::priority::background_thread();
                     }
-                    run_mapping(&mapper, scans, pose_source, observer.as_mut(), keep)
+                    let run = run_mapping(&mapper, scans, pose_source, observer.as_mut(), keep);
+                    if let Err(e) = &run {
+                        // The live service does not join: say it here.
+                        tracing::error!(error = %e, "the mapping stage stopped");
+                    }
+                    run
                 })
                 .map_err(internal)?;
             (
@@ -288,5 +313,93 @@ impl<S> Stages<S> {
             PosesThread::Idle(sink) => sink,
         };
         Ok(StagesResult { sink, mapping })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fuse::{Mapper, MapperConfig};
+    use crate::octree::{InsertConfig, SemanticMapConfig};
+    use semlink_nn::classes::{ClassList, SemanticClass};
+    use std::sync::Mutex;
+
+    /// A segmenter that fails every frame.
+    struct Broken(ClassList);
+
+    impl Segmenter for Broken {
+        fn classes(&self) -> &ClassList {
+            &self.0
+        }
+
+        fn segment(
+            &self,
+            _rgb: &image::RgbImage,
+            _depth: Option<(&semlink_rgbd::DepthImage, f32)>,
+            _w: u32,
+            _h: u32,
+        ) -> semlink_nn::NnResult<semlink_nn::segment::LabelMap> {
+            Err(semlink_nn::NnError::invalid(
+                std::path::Path::new("broken"),
+                "no",
+            ))
+        }
+    }
+
+    #[test]
+    fn a_failed_map_stage_never_holds_up_the_feeder_and_tracking_goes_on() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/tum_fr1_rpy_5");
+        let dump = semlink_rgbd::tum::TumDump::open(&dir).expect("fixture");
+        let k = dump.intrinsics().expect("intrinsics").clone();
+        let classes = ClassList::new(vec![SemanticClass {
+            name: "thing".into(),
+            color: [1, 2, 3],
+        }])
+        .expect("classes");
+        let mapper = Mapper::new(MapperConfig {
+            map: SemanticMapConfig::new(0.05, 1),
+            insert: InsertConfig::default(),
+            keep_scans: true,
+        })
+        .expect("mapper");
+        let map = MapStage {
+            segmenter: Box::new(Broken(classes)),
+            mapper: Arc::new(Mutex::new(mapper)),
+            queue: Arc::new(SkipQueue::new(2)),
+            // The feeder waits for segmentation: it must not wait for a dead one.
+            policy: SkipPolicy::EveryFrame,
+            max_depth_m: 4.0,
+            resolution_m: 0.05,
+            observer: Box::new(super::super::mapping::NoObserver),
+            on_skip: Box::new(|_| {}),
+            background: false,
+            keep_frames: true,
+        };
+        struct Count(usize);
+        impl PoseSink for Count {
+            fn event(&mut self, event: &LocalizerEvent) {
+                self.0 += usize::from(matches!(event, LocalizerEvent::Pose(_)));
+            }
+        }
+        let poses = Poses::Tracked {
+            tracker: TrackerConfig::default(),
+            queue: 2,
+        };
+        let (input, stages) = start(poses, Some(map), Count(0)).expect("start");
+        for _ in 0..3 {
+            for i in 0..dump.len() {
+                let frame = dump.load(i).expect("frame");
+                input
+                    .feed(frame, &k, Instant::now())
+                    .expect("tracking runs");
+            }
+        }
+        drop(input);
+        let done = stages.join();
+        assert!(
+            matches!(done, Err(CloudError::Internal(ref why)) if why.contains("segmentation")),
+            "the mapping stage's error comes back"
+        );
     }
 }
