@@ -70,6 +70,11 @@ enum Command {
         /// `every-frame` makes the stream wait so that every frame is mapped.
         #[arg(long, value_enum, default_value = "newest")]
         map_policy: semlink_cloud::pipeline::live_map::MapPolicy,
+        /// Seconds between saves of each run's live map (`map.semlink` beside its dump,
+        /// temp file + rename), so a crash loses at most this much; 0: only when the run
+        /// ends (`--map`).
+        #[arg(long, default_value_t = semlink_cloud::pipeline::live_map::DEFAULT_MAP_SNAPSHOT_S)]
+        map_snapshot_s: u64,
         /// Serve over TLS: the certificate chain (PEM, leaf first); needs --tls-key.
         #[arg(long, requires = "tls_key")]
         tls_cert: Option<PathBuf>,
@@ -249,6 +254,7 @@ fn main() -> Result<()> {
             resolution_m,
             max_depth_m,
             map_policy,
+            map_snapshot_s,
             tls_cert,
             tls_key,
             client_ca,
@@ -279,6 +285,8 @@ fn main() -> Result<()> {
                 resolution_m,
                 max_depth_m,
                 policy: map_policy,
+                snapshot_every: (map_snapshot_s > 0)
+                    .then(|| std::time::Duration::from_secs(map_snapshot_s)),
             });
             if let Some(settings) = &map {
                 // Fail at start, not at the first robot's first frame.

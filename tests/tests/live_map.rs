@@ -24,6 +24,8 @@ fn map_cloud(work: &Path, idle_s: &str) -> Cloud {
             seg.to_str().unwrap(),
             "--map-policy",
             "every-frame",
+            "--map-snapshot-s",
+            "1",
             "--run-idle-s",
             idle_s,
         ],
@@ -80,7 +82,7 @@ fn ply_voxels(bytes: &[u8]) -> HashMap<[i32; 3], i32> {
 #[test]
 fn serve_map_builds_the_map_live_and_agrees_with_offline_map() {
     let work = tempfile::tempdir().unwrap();
-    let cloud = map_cloud(work.path(), "3");
+    let cloud = map_cloud(work.path(), "5");
     let out = stream(&cloud, &fixture(), &token_file(work.path()), 1);
     assert!(
         out.status.success(),
@@ -123,13 +125,29 @@ fn serve_map_builds_the_map_live_and_agrees_with_offline_map() {
         .unwrap();
     assert_eq!(traj.lines().filter(|l| !l.starts_with('#')).count(), 5);
 
+    // Still live, the map is saved beside the dump every second (--map-snapshot-s 1),
+    // whole: it loads.
+    let run_dir = cloud.out.join("robot/run-1");
+    let snapshot = run_dir.join("map.semlink");
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while !snapshot.exists() {
+        assert!(Instant::now() < deadline, "no map snapshot while live");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(
+        status(&cloud)["state"],
+        "live",
+        "snapshot taken before the run ended"
+    );
+    let saved = semlink_cloud::octree::SemanticOctree::load(&snapshot).expect("snapshot loads");
+    assert!(saved.occupied_leaves().count() > 0);
+
     // The run ends (idle): its map is written beside its dump.
     wait_for(&cloud, 60, "the run to finish", |s| {
         s["state"] == "finished"
     });
-    let run_dir = cloud.out.join("robot/run-1");
     let deadline = Instant::now() + Duration::from_secs(30);
-    while !run_dir.join("map.semlink").exists() {
+    while !run_dir.join("map.ply").exists() {
         assert!(Instant::now() < deadline, "map files not written");
         std::thread::sleep(Duration::from_millis(100));
     }

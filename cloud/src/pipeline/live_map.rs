@@ -36,7 +36,13 @@ pub struct MapSettings {
     pub resolution_m: f64,
     pub max_depth_m: f64,
     pub policy: MapPolicy,
+    /// How often the live map is saved beside the run's dump (`map.semlink`, temp file
+    /// + rename), so a crash loses at most this much of it; `None`: only at the end.
+    pub snapshot_every: Option<std::time::Duration>,
 }
+
+/// `serve --map-snapshot-s`'s default.
+pub const DEFAULT_MAP_SNAPSHOT_S: u64 = 30;
 
 /// What happens to a frame when segmentation is still busy with the one before.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -120,6 +126,8 @@ pub fn spawn(
             observer: Box::new(LiveObserver {
                 view: Arc::clone(&view),
                 publisher: Publisher::new(Arc::clone(&live.feed)),
+                snapshot_every: settings.snapshot_every,
+                last_snapshot: std::time::Instant::now(),
             }),
             on_skip: Box::new({
                 let view = Arc::clone(&view);
@@ -236,9 +244,26 @@ fn earlier_poses(dir: &Path) -> Vec<StampedPose> {
 struct LiveObserver {
     view: Arc<RunView>,
     publisher: Publisher,
+    snapshot_every: Option<std::time::Duration>,
+    last_snapshot: std::time::Instant,
 }
 
 impl LiveObserver {
+    /// `map.semlink` when a snapshot is due (the mapping thread, between frames).
+    fn maybe_snapshot(&mut self, map: &SemanticOctree) {
+        let Some(every) = self.snapshot_every else {
+            return;
+        };
+        if self.last_snapshot.elapsed() < every {
+            return;
+        }
+        self.last_snapshot = std::time::Instant::now();
+        match write_atomically(&self.view.dir, "map.semlink", &|p| map.save(p)) {
+            Ok(()) => tracing::debug!(dir = %self.view.dir.display(), "map snapshot written"),
+            Err(e) => tracing::warn!(error = %e, "cannot write the map snapshot"),
+        }
+    }
+
     fn publish(&mut self, voxels: Option<usize>) {
         if let Some(n) = voxels {
             self.view.map_voxels.store(n as u64, Ordering::Relaxed);
@@ -262,6 +287,7 @@ impl MapObserver for LiveObserver {
         }
         let n = self.publisher.changed(mapper.tree());
         self.publish(n);
+        self.maybe_snapshot(mapper.tree());
     }
 
     fn moved(&mut self, mapper: &Mapper) {
@@ -272,6 +298,7 @@ impl MapObserver for LiveObserver {
     fn idle(&mut self, mapper: &Mapper) {
         let n = self.publisher.flush(mapper.tree());
         self.publish(n);
+        self.maybe_snapshot(mapper.tree());
     }
 
     fn finished(&mut self, mapper: &Mapper, _trajectory: Option<&[StampedPose]>) {
@@ -293,14 +320,22 @@ pub fn live_render(map: &SemanticOctree) -> RenderConfig {
     }
 }
 
+/// `dir/name` whole or not at all: written to a temp file beside it, then renamed.
+fn write_atomically(
+    dir: &Path,
+    name: &str,
+    write: &dyn Fn(&Path) -> CloudResult<()>,
+) -> CloudResult<()> {
+    let tmp = dir.join(format!(".partial-{name}"));
+    write(&tmp)?;
+    std::fs::rename(&tmp, dir.join(name))
+        .map_err(|e| CloudError::Internal(format!("{}: {e}", dir.join(name).display())))
+}
+
 /// map.ply, map.ot, map.png and map.semlink, each whole or not at all.
 fn write_map_files(map: &SemanticOctree, dir: &Path) -> CloudResult<()> {
-    let atomic = |name: &str, write: &dyn Fn(&Path) -> CloudResult<()>| -> CloudResult<()> {
-        let tmp = dir.join(format!(".partial-{name}"));
-        write(&tmp)?;
-        std::fs::rename(&tmp, dir.join(name))
-            .map_err(|e| CloudError::Internal(format!("{}: {e}", dir.join(name).display())))
-    };
+    let atomic =
+        |name: &str, write: &dyn Fn(&Path) -> CloudResult<()>| write_atomically(dir, name, write);
     atomic("map.ply", &|p| map.write_ply(p).map(|_| ()))?;
     atomic("map.ot", &|p| map.write_color_ot(p))?;
     atomic("map.png", &|p| {
