@@ -66,10 +66,11 @@ enum Command {
         /// Depth readings farther than this are not mapped (`--map`).
         #[arg(long, default_value_t = 4.0)]
         max_depth_m: f64,
-        /// When segmentation is behind (`--map`): `newest` skips to the newest frame,
+        /// When segmentation is behind (`--map`): `newest` (also `keyframes-first`) takes
+        /// the newest waiting keyframe, else the newest frame, and skips the rest;
         /// `every-frame` makes the stream wait so that every frame is mapped.
         #[arg(long, value_enum, default_value = "newest")]
-        map_policy: semlink_cloud::pipeline::live_map::MapPolicy,
+        map_policy: semlink_cloud::pipeline::stages::SkipPolicy,
         /// Seconds between saves of each run's live map (`map.semlink` beside its dump,
         /// temp file + rename), so a crash loses at most this much; 0: only when the run
         /// ends (`--map`).

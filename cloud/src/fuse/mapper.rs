@@ -74,7 +74,7 @@ pub struct Mapper {
     rebuilds: usize,
     reinserted_frames: usize,
     /// What full rebuilds would have re-inserted: the kept frames at each correction.
-    kept_at_corrections: usize,
+    full_rebuild_frames: usize,
     correction_s: f64,
 }
 
@@ -97,7 +97,7 @@ impl Mapper {
             frames_inserted: 0,
             rebuilds: 0,
             reinserted_frames: 0,
-            kept_at_corrections: 0,
+            full_rebuild_frames: 0,
             correction_s: 0.0,
         }
     }
@@ -121,7 +121,7 @@ impl Mapper {
 
     /// Frames a rebuild of the whole map at each correction would have re-inserted.
     pub fn full_rebuild_frames(&self) -> usize {
-        self.kept_at_corrections
+        self.full_rebuild_frames
     }
 
     /// Seconds spent correcting the map, all corrections together.
@@ -272,7 +272,7 @@ impl Mapper {
         let rebuilt = self.kept.len() - from;
         self.rebuilds += 1;
         self.reinserted_frames += rebuilt;
-        self.kept_at_corrections += self.kept.len();
+        self.full_rebuild_frames += self.kept.len();
         self.correction_s += started.elapsed().as_secs_f64();
         tracing::info!(
             frames = rebuilt,

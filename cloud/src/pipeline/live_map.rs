@@ -35,7 +35,7 @@ pub struct MapSettings {
     pub segmenter: SegmenterChoice,
     pub resolution_m: f64,
     pub max_depth_m: f64,
-    pub policy: MapPolicy,
+    pub policy: SkipPolicy,
     /// How often the live map is saved beside the run's dump (`map.semlink`, temp file
     /// + rename), so a crash loses at most this much of it; `None`: only at the end.
     pub snapshot_every: Option<std::time::Duration>,
@@ -43,20 +43,6 @@ pub struct MapSettings {
 
 /// `serve --map-snapshot-s`'s default.
 pub const DEFAULT_MAP_SNAPSHOT_S: u64 = 30;
-
-/// What happens to a frame when segmentation is still busy with the one before.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum MapPolicy {
-    /// Segmentation takes the newest keyframe waiting, else the newest frame; the
-    /// frames passed over are skipped (counted): the map stays current, its keyframes
-    /// are all in it, and nothing upstream waits. For a live view (`skip_queue`).
-    #[default]
-    #[value(alias = "keyframes-first")]
-    Newest,
-    /// Every frame is segmented and fused: the run's worker (and so the acks) waits
-    /// for segmentation. For a complete map of a recorded or slow stream.
-    EveryFrame,
-}
 
 /// Frames the localizer may hold before the worker waits (and with it the acks).
 pub const LOCALIZER_QUEUE: usize = 8;
@@ -105,22 +91,19 @@ pub fn spawn(
     view: Arc<RunView>,
     map: Option<(&MapSettings, Box<dyn Segmenter>)>,
 ) -> CloudResult<StageInput> {
-    let internal = |e: std::io::Error| CloudError::Internal(format!("cannot start a thread: {e}"));
     let (traj_tx, traj_rx) = mpsc::sync_channel(LOCALIZER_QUEUE);
     let earlier = earlier_poses(&view.dir);
     for p in &earlier {
         view.push_pose(*p);
     }
-    trajectory_writer::spawn(view.dir.clone(), traj_rx, earlier.clone()).map_err(internal)?;
+    trajectory_writer::spawn(view.dir.clone(), traj_rx, earlier.clone())
+        .map_err(stages::internal)?;
     let map = match (map, &view.map) {
         (Some((settings, segmenter)), Some(live)) => Some(MapStage {
             segmenter,
             mapper: Arc::clone(&live.mapper),
             queue: Arc::clone(&live.frames),
-            policy: match settings.policy {
-                MapPolicy::Newest => SkipPolicy::KeyframesFirst,
-                MapPolicy::EveryFrame => SkipPolicy::EveryFrame,
-            },
+            policy: settings.policy,
             max_depth_m: settings.max_depth_m,
             resolution_m: settings.resolution_m,
             observer: Box::new(LiveObserver {

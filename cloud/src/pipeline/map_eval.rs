@@ -64,6 +64,7 @@ pub fn evaluate_labels(
     let classes = map.n_classes();
     // The map's world is the first mapped camera's (tracking) or the ground truth's.
     let map_from_gt: Isometry3<f64> = result
+        .run
         .frames
         .iter()
         .find_map(|f| Some(f.world_from_camera? * gt_at(f.stamp_ns)?.inverse()))
@@ -78,6 +79,7 @@ pub fn evaluate_labels(
         .collect();
     let mut camera: Option<(Camera, UndistortGrid)> = None;
     for f in result
+        .run
         .frames
         .iter()
         .filter(|f| f.world_from_camera.is_some())

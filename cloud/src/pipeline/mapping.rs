@@ -36,12 +36,10 @@ pub struct MappedFrame {
     pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
 
+/// A finished offline map: the map, and what its mapping run gave besides.
 pub struct MappingResult {
     pub mapper: Mapper,
-    pub frames: Vec<MappedFrame>,
-    /// The localizer's final (optimized) trajectory, when it ran.
-    pub trajectory: Option<Vec<StampedPose>>,
-    pub loops_closed: usize,
+    pub run: MappingRun,
 }
 
 /// What sees the map as it grows (the live service's feed and snapshots).

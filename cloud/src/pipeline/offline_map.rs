@@ -251,12 +251,7 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
         .map_err(|_| CloudError::Internal("the map is still shared".into()))?
         .into_inner()
         .unwrap_or_else(PoisonError::into_inner);
-    let result = MappingResult {
-        mapper,
-        frames: run.frames,
-        trajectory: run.trajectory,
-        loops_closed: run.loops_closed,
-    };
+    let result = MappingResult { mapper, run };
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -323,9 +318,10 @@ fn finish(
     };
     map.write_top_down_png(&file("map.png"), &render)?;
     map.save(&file("map.semlink"))?;
-    let trajectory: Vec<StampedPose> = match &result.trajectory {
+    let trajectory: Vec<StampedPose> = match &result.run.trajectory {
         Some(t) => t.clone(),
         None => result
+            .run
             .frames
             .iter()
             .filter_map(|f| {
@@ -361,10 +357,21 @@ fn finish(
     } else {
         None
     };
-    let mut update: Vec<f64> = result.frames.iter().filter_map(|f| f.update_ms).collect();
-    let mut segment: Vec<f64> = result.frames.iter().map(|f| f.segment_ms).collect();
-    let mut labelled: Vec<f64> = result.frames.iter().map(|f| f.labelled_after_ms).collect();
+    let mut update: Vec<f64> = result
+        .run
+        .frames
+        .iter()
+        .filter_map(|f| f.update_ms)
+        .collect();
+    let mut segment: Vec<f64> = result.run.frames.iter().map(|f| f.segment_ms).collect();
+    let mut labelled: Vec<f64> = result
+        .run
+        .frames
+        .iter()
+        .map(|f| f.labelled_after_ms)
+        .collect();
     let mut insert: Vec<f64> = result
+        .run
         .frames
         .iter()
         .filter(|f| f.update_ms.is_some())
@@ -385,8 +392,9 @@ fn finish(
         segment_ms_median: percentile(&segment, 0.5),
         labelled_ms_median: percentile(&labelled, 0.5),
         insert_ms_median: percentile(&insert, 0.5),
-        points_inserted: result.frames.iter().map(|f| f.update.points).sum(),
+        points_inserted: result.run.frames.iter().map(|f| f.update.points).sum(),
         free_cell_updates: result
+            .run
             .frames
             .iter()
             .map(|f| f.update.stats.free_cells)
@@ -398,7 +406,7 @@ fn finish(
         reinserted_frames: result.mapper.reinserted_frames(),
         full_rebuild_frames: result.mapper.full_rebuild_frames(),
         correction_ms_total: result.mapper.correction_seconds() * 1e3,
-        loops_closed: result.loops_closed,
+        loops_closed: result.run.loops_closed,
         trajectory_error,
         labels,
         files,

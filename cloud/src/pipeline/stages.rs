@@ -30,12 +30,18 @@ use crate::localize::TrackerConfig;
 use crate::segment::{spawn_segmentation_from, SegmentInput};
 use crate::{CloudError, CloudResult};
 
-/// What segmentation does when it is behind.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What segmentation does when it is behind (`serve --map-policy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum SkipPolicy {
-    /// The newest keyframe waiting, else the newest frame; the rest is skipped.
+    /// Segmentation takes the newest keyframe waiting, else the newest frame; the
+    /// frames passed over are skipped (counted): the map stays current, keyframes are
+    /// kept over other frames, and nothing upstream waits. For a live view.
+    #[default]
+    #[value(name = "newest", alias = "keyframes-first")]
     KeyframesFirst,
-    /// Every frame; the feeder waits.
+    /// Every frame is segmented and fused: the feeder (for the live service, the run's
+    /// worker and so the acks) waits for segmentation. For a complete map of a
+    /// recorded or slow stream.
     EveryFrame,
 }
 
@@ -86,8 +92,14 @@ pub struct StagesEnded;
 /// The feeder's end. Dropping it ends the stages, localization first.
 pub struct StageInput {
     localizer: Option<SyncSender<LocalizerInput>>,
-    segmentation: Option<(Arc<SkipQueue<SegmentInput>>, SkipPolicy)>,
-    on_skip: Option<Arc<dyn Fn(usize) + Send + Sync>>,
+    segmentation: Option<SegmentationFeed>,
+}
+
+/// Where [`StageInput::feed`] puts frames for segmentation, and by which policy.
+struct SegmentationFeed {
+    queue: Arc<SkipQueue<SegmentInput>>,
+    policy: SkipPolicy,
+    on_skip: Arc<dyn Fn(usize) + Send + Sync>,
 }
 
 impl StageInput {
@@ -98,21 +110,21 @@ impl StageInput {
         intrinsics: &Intrinsics,
         received: Instant,
     ) -> Result<(), StagesEnded> {
-        if let Some((queue, policy)) = &self.segmentation {
+        if let Some(seg) = &self.segmentation {
             let stamp = frame.rgb_stamp_ns;
             let input = SegmentInput {
                 frame: Arc::new(frame.clone()),
                 intrinsics: intrinsics.clone(),
                 received,
             };
-            match policy {
+            match seg.policy {
                 SkipPolicy::KeyframesFirst => {
-                    let skipped = queue.put(stamp, input);
-                    if let (true, Some(f)) = (skipped > 0, &self.on_skip) {
-                        f(skipped);
+                    let skipped = seg.queue.put(stamp, input);
+                    if skipped > 0 {
+                        (seg.on_skip)(skipped);
                     }
                 }
-                SkipPolicy::EveryFrame => queue.put_when_empty(stamp, input),
+                SkipPolicy::EveryFrame => seg.queue.put_when_empty(stamp, input),
             }
         }
         self.track_only(frame, intrinsics)
@@ -135,8 +147,8 @@ impl StageInput {
 /// Closing the queue ends segmentation, and with it mapping, once what waits is done.
 impl Drop for StageInput {
     fn drop(&mut self) {
-        if let Some((queue, _)) = &self.segmentation {
-            queue.close();
+        if let Some(seg) = &self.segmentation {
+            seg.queue.close();
         }
     }
 }
@@ -188,7 +200,8 @@ impl Drop for QueueFrames {
     }
 }
 
-fn internal(e: std::io::Error) -> CloudError {
+/// A thread that could not be started.
+pub(crate) fn internal(e: std::io::Error) -> CloudError {
     CloudError::Internal(format!("cannot start a thread: {e}"))
 }
 
@@ -238,7 +251,7 @@ pub fn start<S: PoseSink>(
             PoseSource::Given(given),
         ),
     };
-    let (segmentation, mapping, queue, on_skip) = match map {
+    let (segmentation, mapping, feed) = match map {
         Some(m) => {
             let on_skip: Arc<dyn Fn(usize) + Send + Sync> = Arc::from(m.on_skip);
             let frames = QueueFrames {
@@ -270,20 +283,19 @@ pub fn start<S: PoseSink>(
                     run
                 })
                 .map_err(internal)?;
-            (
-                Some(seg_thread),
-                Some(mapping),
-                Some((m.queue, m.policy)),
-                Some(on_skip),
-            )
+            let feed = SegmentationFeed {
+                queue: m.queue,
+                policy: m.policy,
+                on_skip,
+            };
+            (Some(seg_thread), Some(mapping), Some(feed))
         }
-        None => (None, None, None, None),
+        None => (None, None, None),
     };
     Ok((
         StageInput {
             localizer,
-            segmentation: queue,
-            on_skip,
+            segmentation: feed,
         },
         Stages {
             localization,
