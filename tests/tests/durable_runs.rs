@@ -11,7 +11,10 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{acked, fixture, stream, token_file, Cloud, TOKEN};
+use common::{acked, fixture, repo_root, stream, token_file, Cloud, TOKEN};
+use nalgebra::Isometry3;
+use semlink_cloud::localize::read_tum;
+use semlink_cloud::octree::{SemanticOctree, VoxelKey};
 use semlink_rgbd::tum::TumDump;
 
 /// The fixture's first `n` frames, as a dump of its own.
@@ -62,8 +65,12 @@ fn wait(what: &str, done: impl Fn() -> bool) {
 }
 
 fn finished(cloud: &Cloud) -> bool {
+    finished_run(cloud, 1)
+}
+
+fn finished_run(cloud: &Cloud, run: u64) -> bool {
     cloud
-        .http_get(&format!("/runs/robot/1?token={TOKEN}"))
+        .http_get(&format!("/runs/robot/{run}?token={TOKEN}"))
         .is_some_and(|s| s.contains("\"state\":\"finished\""))
 }
 
@@ -124,4 +131,113 @@ fn a_cloud_killed_mid_run_resumes_the_run_from_disk() {
     wait("every stored frame in the trajectory", || {
         finished(&cloud) && poses(&run_dir) == 5
     });
+}
+
+/// The map's occupied leaves.
+fn occupied(path: &Path) -> std::collections::HashSet<(VoxelKey, u8)> {
+    SemanticOctree::load(path)
+        .unwrap()
+        .occupied_leaves()
+        .map(|v| (v.key, v.depth))
+        .collect()
+}
+
+fn trajectory(run_dir: &Path) -> Vec<(u64, Isometry3<f64>)> {
+    read_tum(&run_dir.join("trajectory.txt"))
+        .unwrap()
+        .into_iter()
+        .map(|p| (p.stamp_ns, p.world_from_camera))
+        .collect()
+}
+
+#[test]
+fn a_cloud_killed_mid_run_continues_the_runs_world_frame_and_map() {
+    let work = tempfile::tempdir().unwrap();
+    let token = token_file(work.path());
+    let seg = repo_root().join("models/seg");
+    let args = [
+        "--map",
+        "--seg-model",
+        seg.to_str().unwrap(),
+        "--map-policy",
+        "every-frame",
+        "--map-snapshot-s",
+        "1",
+    ];
+    // Killed while the run is live (its worker would stay for the default idle).
+    let mut cloud = Cloud::start_with(work.path(), &args);
+    let run_dir = cloud.out.join("robot/run-1");
+    let snapshot = run_dir.join("map.semlink");
+    assert_eq!(
+        acked(&stream(&cloud, &first_frames(work.path(), 3), &token, 1)),
+        3
+    );
+    let fused = |cloud: &Cloud, run: u64| {
+        cloud
+            .http_get(&format!("/runs/robot/{run}?token={TOKEN}"))
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+            .and_then(|s| s["frames_fused"].as_u64())
+            .unwrap_or(0)
+    };
+    wait("the three frames in the map", || fused(&cloud, 1) == 3);
+    // A snapshot written after the third frame was fused holds all three.
+    let all_fused = std::time::SystemTime::now();
+    wait("a snapshot of the three frames", || {
+        std::fs::metadata(&snapshot)
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t > all_fused)
+    });
+    let before_kill = occupied(&snapshot);
+    assert!(!before_kill.is_empty());
+    cloud.kill();
+
+    let cloud = Cloud::start_with(work.path(), &[&args[..], &["--run-idle-s", "1"]].concat());
+    assert_eq!(acked(&stream(&cloud, &fixture(), &token, 1)), 5);
+    // The same frames as one uninterrupted run: what the resumed run should match.
+    assert_eq!(acked(&stream(&cloud, &fixture(), &token, 2)), 5);
+    let reference_dir = cloud.out.join("robot/run-2");
+    wait("both runs finished, their maps written", || {
+        finished_run(&cloud, 1)
+            && finished_run(&cloud, 2)
+            && run_dir.join("map.ply").is_file()
+            && reference_dir.join("map.ply").is_file()
+    });
+
+    // The frames after the restart are placed in the run's world frame (frame 1's),
+    // not in one starting at the first of them (frame 4 is 8 degrees from frame 1).
+    let (resumed, reference) = (trajectory(&run_dir), trajectory(&reference_dir));
+    assert_eq!(resumed.len(), 5, "{resumed:?}");
+    assert_eq!(reference.len(), 5, "{reference:?}");
+    let truth = read_tum(&fixture().join("groundtruth.txt")).unwrap();
+    let truth_at = |stamp: u64| {
+        truth
+            .iter()
+            .min_by_key(|p| p.stamp_ns.abs_diff(stamp))
+            .map(|p| p.world_from_camera)
+            .unwrap()
+    };
+    // The trajectory's world is its first camera's frame.
+    let first = truth_at(resumed[0].0);
+    for (stamp, pose) in resumed.iter().skip(3) {
+        let d = pose.inverse() * (first.inverse() * truth_at(*stamp));
+        let (deg, cm) = (
+            d.rotation.angle().to_degrees(),
+            d.translation.vector.norm() * 100.0,
+        );
+        assert!(
+            deg < 2.0 && cm < 3.0,
+            "frame {stamp}: {deg:.2} deg, {cm:.2} cm from the ground truth"
+        );
+    }
+    // The map continues its snapshot, and ends up as the uninterrupted run's.
+    let after = occupied(&run_dir.join("map.semlink"));
+    let kept = before_kill.intersection(&after).count() as f64 / before_kill.len() as f64;
+    assert!(kept > 0.9, "{kept:.3} of the snapshot's voxels kept");
+    let uninterrupted = occupied(&reference_dir.join("map.semlink"));
+    let common = after.intersection(&uninterrupted).count() as f64;
+    let jaccard = common / after.union(&uninterrupted).count() as f64;
+    assert!(
+        jaccard > 0.8,
+        "resumed vs uninterrupted map: Jaccard {jaccard:.3}"
+    );
 }

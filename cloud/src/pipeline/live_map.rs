@@ -47,9 +47,9 @@ pub const DEFAULT_MAP_SNAPSHOT_S: u64 = 30;
 /// Frames the localizer may hold before the worker waits (and with it the acks).
 pub const LOCALIZER_QUEUE: usize = 8;
 
-/// The live map a run starts with (empty, with the segmenter's classes), and the
-/// segmenter for [`spawn`].
-pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segmenter>)> {
+/// The live map a run starts with, and the segmenter for [`spawn`]: empty, with the
+/// segmenter's classes, or for a run resumed from disk (`dir`) its last snapshot.
+pub fn live_map(settings: &MapSettings, dir: &Path) -> CloudResult<(LiveMap, Box<dyn Segmenter>)> {
     let segmenter = settings.segmenter.load()?;
     let classes = segmenter.classes().clone();
     let mut map_cfg = SemanticMapConfig::new(settings.resolution_m, classes.len());
@@ -63,7 +63,11 @@ pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segment
         },
         keep_scans: true,
     };
-    let mapper = Arc::new(Mutex::new(Mapper::new(cfg)?));
+    let mapper = match stored_map(dir, &cfg.map) {
+        Some(tree) => Mapper::with_tree(cfg, tree),
+        None => Mapper::new(cfg)?,
+    };
+    let mapper = Arc::new(Mutex::new(mapper));
     let classes = classes
         .iter()
         .enumerate()
@@ -83,6 +87,40 @@ pub fn live_map(settings: &MapSettings) -> CloudResult<(LiveMap, Box<dyn Segment
         },
         segmenter,
     ))
+}
+
+/// The map a resumed run saved (`map.semlink`), when it fits this service's map
+/// (classes, resolution) and the run has the trajectory that tracking continues from
+/// (see `RunWorker::track_stored_frames`); a map that does not fit is set aside
+/// (`map.semlink.unused`), not overwritten.
+fn stored_map(dir: &Path, cfg: &SemanticMapConfig) -> Option<SemanticOctree> {
+    let path = dir.join("map.semlink");
+    if !path.is_file() || !dir.join("trajectory.txt").is_file() {
+        return None;
+    }
+    let why = match SemanticOctree::load(&path) {
+        Ok(tree)
+            if tree.n_classes() == cfg.n_classes
+                && (tree.resolution_m() - cfg.resolution_m).abs() < 1e-9 =>
+        {
+            tracing::info!(path = %path.display(), "resuming the run's map from its snapshot");
+            return Some(tree);
+        }
+        Ok(tree) => format!(
+            "{} classes at {} m, this service maps {} at {} m",
+            tree.n_classes(),
+            tree.resolution_m(),
+            cfg.n_classes,
+            cfg.resolution_m
+        ),
+        Err(e) => e.to_string(),
+    };
+    let unused = dir.join("map.semlink.unused");
+    tracing::warn!(path = %path.display(), %why, kept_as = %unused.display(), "the run's stored map is not continued");
+    if let Err(e) = std::fs::rename(&path, &unused) {
+        tracing::warn!(error = %e, "cannot set the stored map aside");
+    }
+    None
 }
 
 /// Starts the run's stages (`stages`): localization, and with `map` segmentation and
@@ -206,9 +244,10 @@ impl PoseSink for LivePoses {
     }
 }
 
-/// Poses a run resumed from disk had tracked before (its `trajectory.txt`). The
-/// new tracker starts a world frame of its own: the two parts are each consistent,
-/// not with each other (no keyframe map is kept across workers yet).
+/// Poses a run resumed from disk had tracked before (its `trajectory.txt`). The new
+/// tracker continues their world frame from the newest of them (`Tracker::seed`). A
+/// loop closure after the resume moves the new poses only: the earlier ones' keyframes
+/// are not kept across workers.
 fn earlier_poses(dir: &Path) -> Vec<StampedPose> {
     let path = dir.join("trajectory.txt");
     if !path.is_file() {

@@ -20,6 +20,10 @@ use crate::localize::trajectory::StampedPose;
 pub struct LocalizerInput {
     pub frame: RgbdFrame,
     pub intrinsics: Intrinsics,
+    /// A frame tracked before, at this pose (a run resumed from disk): the tracker
+    /// starts its world frame there if it has not started yet ([`Tracker::seed`]).
+    /// No event answers it: its pose is on disk already.
+    pub seed: Option<nalgebra::Isometry3<f64>>,
 }
 
 #[derive(Clone)]
@@ -104,7 +108,24 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     }
                 }
             };
-            for LocalizerInput { frame, intrinsics } in rx {
+            for LocalizerInput {
+                frame,
+                intrinsics,
+                seed,
+            } in rx
+            {
+                if let Some(pose) = seed {
+                    if tracker.seed(&frame, &intrinsics, pose) {
+                        tracing::info!(
+                            stamp_ns = frame.rgb_stamp_ns,
+                            "tracking continues the stored run's world frame"
+                        );
+                        for job in tracker.take_loop_jobs() {
+                            let _ = job_tx.send(job);
+                        }
+                    }
+                    continue;
+                }
                 let mut moved = false;
                 while let Ok(result) = loop_rx.try_recv() {
                     if !publish_moved(&mut tracker, result) {
@@ -200,6 +221,7 @@ mod tests {
                     .send(LocalizerInput {
                         frame,
                         intrinsics: k.clone(),
+                        seed: None,
                     })
                     .expect("send");
             }
@@ -226,5 +248,71 @@ mod tests {
             trajectory[0].world_from_camera,
             nalgebra::Isometry3::identity()
         );
+    }
+
+    /// Poses of the localizer's events for `frames` of the fixture, the first one
+    /// sent as a seed at `seed` when given.
+    fn track(
+        frames: std::ops::Range<usize>,
+        seed: Option<nalgebra::Isometry3<f64>>,
+    ) -> Vec<(u64, nalgebra::Isometry3<f64>)> {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/tum_fr1_rpy_5");
+        let dump = semlink_rgbd::tum::TumDump::open(&dir).expect("fixture");
+        let k = dump.intrinsics().expect("intrinsics").clone();
+        let loc = spawn(TrackerConfig::default(), 8).expect("thread");
+        for (n, i) in frames.enumerate() {
+            loc.input
+                .send(LocalizerInput {
+                    frame: dump.load(i).expect("frame"),
+                    intrinsics: k.clone(),
+                    seed: seed.filter(|_| n == 0),
+                })
+                .expect("send");
+        }
+        drop(loc.input);
+        let mut poses = Vec::new();
+        let mut trajectory = None;
+        for ev in loc.events.iter() {
+            match ev {
+                LocalizerEvent::Pose(p) => {
+                    poses.push((p.stamp_ns, p.world_from_camera.expect("tracked")))
+                }
+                LocalizerEvent::KeyframesMoved(_) => {}
+                LocalizerEvent::Finished { trajectory: t, .. } => trajectory = Some(t),
+            }
+        }
+        let trajectory = trajectory.expect("finished");
+        assert_eq!(
+            trajectory.len(),
+            poses.len(),
+            "the seed is not a frame of the trajectory"
+        );
+        poses
+    }
+
+    #[test]
+    fn a_seeded_tracker_continues_the_seed_frames_world() {
+        // Somewhere far from the identity: a resumed run's last pose.
+        let seed = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(1.2, -0.4, 2.0),
+            nalgebra::Vector3::new(0.3, -0.5, 0.2),
+        );
+        let seeded = track(2..5, Some(seed));
+        let fresh = track(2..5, None);
+        // No event for the seed itself: frames 3 and 4 only.
+        assert_eq!(seeded.len(), 2);
+        assert_eq!(fresh.len(), 3);
+        for ((stamp, pose), (fresh_stamp, fresh_pose)) in seeded.iter().zip(&fresh[1..]) {
+            assert_eq!(stamp, fresh_stamp);
+            // Fresh poses are relative to the seed frame (its world is frame 2).
+            let d = pose.inverse() * (seed * fresh_pose);
+            assert!(
+                d.translation.vector.norm() < 0.01 && d.rotation.angle().to_degrees() < 0.5,
+                "{stamp}: {:.4} m, {:.3} deg",
+                d.translation.vector.norm(),
+                d.rotation.angle().to_degrees()
+            );
+        }
     }
 }

@@ -47,6 +47,10 @@ use stages::StageInput;
 /// are forgotten (their files stay on disk).
 pub const FINISHED_RUNS_KEPT: usize = 16;
 
+/// A resumed run's newest tracked frames tried, newest first, to continue its world
+/// frame from (one with too little texture for a keyframe is passed over).
+const SEED_CANDIDATES: usize = 5;
+
 pub struct Job {
     pub frame: pb::Frame,
     pub format: Arc<SessionFormat>,
@@ -185,7 +189,7 @@ impl Pipelines {
         };
         let (live, segmenter) = match &self.map {
             Some(settings) => {
-                let (live, segmenter) = live_map::live_map(settings)?;
+                let (live, segmenter) = live_map::live_map(settings, recorder.dir())?;
                 (Some(live), Some((settings, segmenter)))
             }
             None => (None, None),
@@ -287,9 +291,12 @@ impl RunWorker {
         self.view.finish();
     }
 
-    /// A run resumed from disk: its stored frames the trajectory does not hold yet
-    /// (acknowledged, then the cloud stopped before tracking them) are tracked
-    /// first, in order, before any new frame.
+    /// A run resumed from disk. Tracking continues the run's world frame: it is
+    /// seeded with the newest stored frame the trajectory holds, at its stored pose
+    /// (so the trajectory and a reloaded map line up with what comes next). Then the
+    /// stored frames after it that the trajectory does not hold yet (acknowledged,
+    /// then the cloud stopped before tracking them) are tracked, in order, before any
+    /// new frame.
     fn track_stored_frames(&mut self) {
         let Some(live) = &self.live else { return };
         let dir = self.recorder.dir();
@@ -306,11 +313,31 @@ impl RunWorker {
         let Some(intrinsics) = dump.intrinsics().cloned() else {
             return;
         };
-        let (_, tracked) = self.view.poses_since(0);
-        let tracked: std::collections::HashSet<u64> = tracked.iter().map(|p| p.stamp_ns).collect();
+        let (_, earlier) = self.view.poses_since(0);
+        let stamps = dump.associated_stamps();
+        let index: std::collections::HashMap<u64, usize> = stamps
+            .iter()
+            .enumerate()
+            .map(|(i, (rgb, _))| (*rgb, i))
+            .collect();
+        // Newest first: the tracker starts at the first that makes a keyframe and
+        // ignores the rest.
+        let seeds = earlier
+            .iter()
+            .rev()
+            .filter_map(|p| index.get(&p.stamp_ns).map(|&i| (i, p.world_from_camera)))
+            .take(SEED_CANDIDATES);
+        for (i, pose) in seeds {
+            let Ok(frame) = dump.load(i) else { continue };
+            if live.seed(frame, &intrinsics, pose).is_err() {
+                return;
+            }
+        }
+        // Frames up to the newest tracked one were tracked (or lost) before.
+        let tracked_until = earlier.last().map(|p| p.stamp_ns);
         let mut n = 0;
-        for (i, (rgb, _)) in dump.associated_stamps().into_iter().enumerate() {
-            if tracked.contains(&rgb) {
+        for (i, (rgb, _)) in stamps.iter().enumerate() {
+            if tracked_until.is_some_and(|t| *rgb <= t) {
                 continue;
             }
             let Ok(frame) = dump.load(i) else { continue };

@@ -18,6 +18,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use nalgebra::Isometry3;
 use semlink_nn::segment::Segmenter;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
@@ -132,11 +133,32 @@ impl StageInput {
 
     /// A frame for localization alone (one stored earlier, whose map is not rebuilt).
     pub fn track_only(&self, frame: RgbdFrame, intrinsics: &Intrinsics) -> Result<(), StagesEnded> {
+        self.to_localizer(frame, intrinsics, None)
+    }
+
+    /// A frame tracked before, at `world_from_camera` (a run resumed from disk): where
+    /// tracking continues that run's world frame, if it has not started yet.
+    pub fn seed(
+        &self,
+        frame: RgbdFrame,
+        intrinsics: &Intrinsics,
+        world_from_camera: Isometry3<f64>,
+    ) -> Result<(), StagesEnded> {
+        self.to_localizer(frame, intrinsics, Some(world_from_camera))
+    }
+
+    fn to_localizer(
+        &self,
+        frame: RgbdFrame,
+        intrinsics: &Intrinsics,
+        seed: Option<Isometry3<f64>>,
+    ) -> Result<(), StagesEnded> {
         match &self.localizer {
             Some(tx) => tx
                 .send(LocalizerInput {
                     frame,
                     intrinsics: intrinsics.clone(),
+                    seed,
                 })
                 .map_err(|_| StagesEnded),
             None => Ok(()),

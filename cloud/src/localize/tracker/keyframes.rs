@@ -75,6 +75,7 @@ impl Tracker {
                     surface: data.surface.clone(),
                     thumbnail: data.thumbnail.clone(),
                     odometry,
+                    pose,
                 })));
             }
         }

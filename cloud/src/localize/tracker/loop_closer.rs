@@ -25,6 +25,9 @@ pub struct LoopJob {
     pub(super) thumbnail: Vec<f32>,
     /// From the keyframe it was tracked against (none for the first).
     pub(super) odometry: Option<Edge>,
+    /// Where the tracker placed it: the first keyframe's pose starts the chain
+    /// (not the identity when the tracker was seeded, see `Tracker::seed`).
+    pub(super) pose: Isometry3<f64>,
 }
 
 /// What the tracker sends: a new keyframe, or keyframe poses local BA refined.
@@ -110,7 +113,7 @@ impl LoopCloser {
                 .poses
                 .get(e.from)
                 .map_or(Isometry3::identity(), |p| p * e.relative),
-            None => Isometry3::identity(),
+            None => job.pose,
         };
         if let Some(e) = job.odometry {
             self.edges.push(e);

@@ -304,6 +304,32 @@ impl Tracker {
         }
     }
 
+    /// Starts the world frame at a frame tracked before, at the pose it had then (a
+    /// run resumed from disk: its stored map and trajectory are in that frame), instead
+    /// of at the first new frame: the frame becomes keyframe 0 at `world_from_camera`.
+    /// It is not a frame of this tracker's trajectory. `false`, and nothing changes,
+    /// when the tracker has started already or the frame cannot be a keyframe.
+    pub fn seed(
+        &mut self,
+        frame: &RgbdFrame,
+        intrinsics: &Intrinsics,
+        world_from_camera: Isometry3<f64>,
+    ) -> bool {
+        if !self.keyframes.is_empty() || frame.depth.dimensions() != frame.rgb.dimensions() {
+            return false;
+        }
+        let (camera, grid) = self.camera_for(intrinsics, frame);
+        let data = match self.frame_data(&camera, &grid, frame) {
+            Ok(d) if d.features.len() >= MIN_KEYFRAME_FEATURES => d,
+            _ => return false,
+        };
+        let pose = renormalized(world_from_camera);
+        self.add_keyframe(frame.rgb_stamp_ns, pose, data, &[], None);
+        self.reference = 0;
+        self.last_relative = Isometry3::identity();
+        true
+    }
+
     fn track_frame(
         &mut self,
         camera: &Camera,
