@@ -33,7 +33,8 @@ fn max_diff_ns(src: &SourceConfig) -> u64 {
 pub fn open_source(src: &SourceConfig) -> EdgeResult<Box<dyn RgbdSource>> {
     match src.kind {
         SourceKind::Dump => {
-            let s = DumpSource::open(&src.dump, max_diff_ns(src), src.pace)?;
+            let s = DumpSource::open(&src.dump, max_diff_ns(src), src.pace)?
+                .looped(src.loops, src.rate);
             if s.dump().is_empty() {
                 return Err(EdgeError::Source(format!(
                     "{}: no associated colour/depth pairs",

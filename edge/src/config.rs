@@ -9,6 +9,10 @@ use crate::capture::Pace;
 use crate::encode::ColorChoice;
 use crate::{EdgeError, EdgeResult};
 
+/// `source.rate`'s bounds: a hundredth of the recorded speed to a hundred times it.
+pub const MIN_RATE: f64 = 0.01;
+pub const MAX_RATE: f64 = 100.0;
+
 /// The documented default configuration, as shipped in `deploy/edge.toml`.
 pub const DEFAULT_TOML: &str = include_str!("../../deploy/edge.toml");
 
@@ -48,6 +52,10 @@ pub struct SourceConfig {
     pub kind: SourceKind,
     pub dump: PathBuf,
     pub pace: Pace,
+    /// A dump played this many times (0: until stopped), see `DumpSource`.
+    pub loops: u32,
+    /// A dump played at this speed (`pace = "recorded"`).
+    pub rate: f64,
     pub device: String,
     pub depth_device: String,
     pub width: u32,
@@ -127,6 +135,8 @@ impl Default for SourceConfig {
             kind: SourceKind::Dump,
             dump: PathBuf::new(),
             pace: Pace::Recorded,
+            loops: 1,
+            rate: 1.0,
             device: String::new(),
             depth_device: String::new(),
             width: 640,
@@ -219,6 +229,12 @@ impl EdgeConfig {
             .depth_codec
             .parse::<semlink_rgbd::depth::DepthCodecKind>()
             .map_err(|e| format!("encode.depth_codec: {e}"))?;
+        if !(MIN_RATE..=MAX_RATE).contains(&self.source.rate) {
+            return Err(format!(
+                "source.rate must be within {MIN_RATE}..={MAX_RATE}, got {}",
+                self.source.rate
+            ));
+        }
         if !(0.0..=1000.0).contains(&self.source.max_diff_ms) {
             return Err("source.max_diff_ms must be within 0..1000".into());
         }

@@ -113,6 +113,12 @@ struct StreamArgs {
     depth_codec: DepthCodecKind,
     #[arg(long, value_enum, default_value = "recorded")]
     pace: Pace,
+    /// Play the dump this many times, its stamps moved on each time (0: until stopped).
+    #[arg(long, default_value_t = 1)]
+    loops: u32,
+    /// With `--pace recorded`: play at this speed (0.5: half the recorded frame rate).
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
     #[arg(long, default_value = "robot")]
     robot_id: String,
     /// Identifies this run to the cloud (default: the start time in ms).
@@ -172,6 +178,8 @@ impl StreamArgs {
         cfg.source.kind = SourceKind::Dump;
         cfg.source.dump = self.dump.clone();
         cfg.source.pace = self.pace;
+        cfg.source.loops = self.loops;
+        cfg.source.rate = self.rate;
         cfg.source.max_diff_ms = self.max_diff_ms;
         cfg.encode.codec = self.codec;
         cfg.encode.jpeg_quality = self.jpeg_quality;

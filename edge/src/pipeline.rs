@@ -112,6 +112,9 @@ pub async fn stream(
         depth_bytes_per_frame: totals.depth_bytes as f64 / n,
         color_encode_ms_per_frame: totals.color_ms / n,
         depth_encode_ms_per_frame: totals.depth_ms / n,
+        ack_latency_ms_p50: stats.ack_latency.quantile_ms(0.5),
+        ack_latency_ms_p99: stats.ack_latency.quantile_ms(0.99),
+        ack_latency_ms_max: stats.ack_latency.quantile_ms(1.0),
         elapsed_s: started.elapsed().as_secs_f64(),
     })
 }

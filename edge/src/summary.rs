@@ -23,6 +23,10 @@ pub struct StreamSummary {
     pub depth_bytes_per_frame: f64,
     pub color_encode_ms_per_frame: f64,
     pub depth_encode_ms_per_frame: f64,
+    /// Send → ack of the frames the cloud stored, over the run; `None` without acks.
+    pub ack_latency_ms_p50: Option<f64>,
+    pub ack_latency_ms_p99: Option<f64>,
+    pub ack_latency_ms_max: Option<f64>,
     pub elapsed_s: f64,
 }
 
@@ -68,6 +72,17 @@ impl StreamSummary {
             (
                 "depth encode ms/frame",
                 format!("{:.2}", self.depth_encode_ms_per_frame),
+            ),
+            (
+                "ack latency ms p50/p99/max",
+                match (
+                    self.ack_latency_ms_p50,
+                    self.ack_latency_ms_p99,
+                    self.ack_latency_ms_max,
+                ) {
+                    (Some(a), Some(b), Some(c)) => format!("{a:.1}/{b:.1}/{c:.1}"),
+                    _ => "-".into(),
+                },
             ),
             ("elapsed s", format!("{:.2}", self.elapsed_s)),
         ];

@@ -4,8 +4,8 @@
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use semlink_proto::pb::{self, downlink_message, uplink_client::UplinkClient, uplink_message};
 use tokio::sync::mpsc;
@@ -58,6 +58,9 @@ pub struct UplinkStats {
     /// Bumped by every sign of life (frame read, ack, connection attempt,
     /// backoff step): the systemd watchdog is pinged only while it moves.
     pub heartbeat: AtomicU64,
+    /// Send → ack of each frame the cloud stored (OK or DUPLICATE), this session's
+    /// sends only (a re-sent frame counts from its last send).
+    pub ack_latency: AckLatency,
 }
 
 impl UplinkStats {
@@ -65,6 +68,43 @@ impl UplinkStats {
         self.heartbeat.fetch_add(1, Ordering::Relaxed);
     }
 }
+
+/// Ack latencies in microseconds, 1 µs to [`ACK_LATENCY_MAX_US`] at 2 significant
+/// digits: a fixed few kB however long the agent runs.
+#[derive(Debug)]
+pub struct AckLatency(Mutex<hdrhistogram::Histogram<u64>>);
+
+/// Longer acks are counted as this long.
+pub const ACK_LATENCY_MAX_US: u64 = 600_000_000;
+
+impl Default for AckLatency {
+    fn default() -> Self {
+        let h = hdrhistogram::Histogram::new_with_bounds(1, ACK_LATENCY_MAX_US, 2)
+            .expect("constant bounds: 1 < max, 2 significant digits");
+        Self(Mutex::new(h))
+    }
+}
+
+impl AckLatency {
+    pub fn record(&self, latency: Duration) {
+        let us = u64::try_from(latency.as_micros()).unwrap_or(u64::MAX);
+        self.lock()
+            .saturating_record(us.clamp(1, ACK_LATENCY_MAX_US));
+    }
+
+    /// The latency at `quantile` (0..=1) in ms; `None` before the first ack.
+    pub fn quantile_ms(&self, quantile: f64) -> Option<f64> {
+        let h = self.lock();
+        (!h.is_empty()).then(|| h.value_at_quantile(quantile) as f64 * 1e-3)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, hdrhistogram::Histogram<u64>> {
+        self.0.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// Frames sent and not yet acknowledged, by sequence, with when they were sent.
+type InFlight = BTreeMap<u64, (Instant, pb::Frame)>;
 
 /// Why a session ended early.
 enum SessionEnd {
@@ -198,7 +238,7 @@ async fn session(
     stats.sessions.fetch_add(1, Ordering::Relaxed);
     stats.beat();
 
-    let mut in_flight: BTreeMap<u64, pb::Frame> = BTreeMap::new();
+    let mut in_flight: InFlight = BTreeMap::new();
     let result = pump(
         queue,
         cfg,
@@ -214,7 +254,7 @@ async fn session(
             frames = in_flight.len(),
             "re-queueing unacknowledged frames"
         );
-        queue.requeue_front(std::mem::take(&mut in_flight).into_values());
+        queue.requeue_front(std::mem::take(&mut in_flight).into_values().map(|(_, f)| f));
     }
     result
 }
@@ -225,7 +265,7 @@ async fn pump(
     stats: &UplinkStats,
     tx: &mpsc::Sender<pb::UplinkMessage>,
     inbound: &mut tonic::Streaming<pb::DownlinkMessage>,
-    in_flight: &mut BTreeMap<u64, pb::Frame>,
+    in_flight: &mut InFlight,
     cloud_last_sequence: u64,
 ) -> Result<(), SessionEnd> {
     let mut source_done = false;
@@ -247,7 +287,7 @@ async fn pump(
                     continue;
                 }
                 let msg = pb::UplinkMessage { msg: Some(uplink_message::Msg::Frame(frame.clone())) };
-                in_flight.insert(seq, frame);
+                in_flight.insert(seq, (Instant::now(), frame));
                 if tx.send(msg).await.is_err() {
                     return Err(SessionEnd::Broken("stream closed while sending".into()));
                 }
@@ -270,7 +310,7 @@ async fn pump(
 fn on_ack(
     ack: &pb::FrameAck,
     stats: &UplinkStats,
-    in_flight: &mut BTreeMap<u64, pb::Frame>,
+    in_flight: &mut InFlight,
 ) -> Result<(), SessionEnd> {
     stats.beat();
     if ack.keyframe_request {
@@ -284,15 +324,17 @@ fn on_ack(
             ack.sequence, ack.detail
         )));
     }
-    if in_flight.remove(&ack.sequence).is_none() {
+    let Some((sent, _)) = in_flight.remove(&ack.sequence) else {
         tracing::debug!(seq = ack.sequence, "ack for a frame not in flight");
         return Ok(());
-    }
+    };
     match pb::AckStatus::try_from(ack.status) {
         Ok(pb::AckStatus::Ok) => {
+            stats.ack_latency.record(sent.elapsed());
             stats.acked.fetch_add(1, Ordering::Relaxed);
         }
         Ok(pb::AckStatus::Duplicate) => {
+            stats.ack_latency.record(sent.elapsed());
             stats.acked.fetch_add(1, Ordering::Relaxed);
             stats.duplicate.fetch_add(1, Ordering::Relaxed);
         }
