@@ -76,6 +76,11 @@ enum Command {
         /// ends (`--map`).
         #[arg(long, default_value_t = semlink_cloud::pipeline::live_map::DEFAULT_MAP_SNAPSHOT_S)]
         map_snapshot_s: u64,
+        /// Segmentation threads all runs share, each with a copy of the model (`--map`;
+        /// default: one per core): robots past this many share them, their frames
+        /// skipped by --map-policy.
+        #[arg(long, default_value_t = semlink_cloud::segment::pool::default_seg_threads())]
+        seg_threads: usize,
         /// Serve over TLS: the certificate chain (PEM, leaf first); needs --tls-key.
         #[arg(long, requires = "tls_key")]
         tls_cert: Option<PathBuf>,
@@ -256,6 +261,7 @@ fn main() -> Result<()> {
             max_depth_m,
             map_policy,
             map_snapshot_s,
+            seg_threads,
             tls_cert,
             tls_key,
             client_ca,
@@ -278,11 +284,16 @@ fn main() -> Result<()> {
             if !(0.005..=1.0).contains(&resolution_m) {
                 bail!("--resolution-m must be within 0.005..1");
             }
+            let max_seg_threads = semlink_cloud::segment::pool::MAX_SEG_THREADS;
+            if !(1..=max_seg_threads).contains(&seg_threads) {
+                bail!("--seg-threads must be within 1..={max_seg_threads}");
+            }
             if !(0.1..=100.0).contains(&max_depth_m) {
                 bail!("--max-depth-m must be within 0.1..100");
             }
             let map = map.then_some(semlink_cloud::pipeline::live_map::MapSettings {
                 segmenter: seg,
+                seg_threads,
                 resolution_m,
                 max_depth_m,
                 policy: map_policy,

@@ -61,7 +61,7 @@ pub async fn serve(
             Arc::clone(&metrics),
             cfg.localize,
         )
-        .with_map(cfg.map.clone())
+        .with_map(cfg.map.clone())?
         .with_limits(cfg.limits),
     );
     {

@@ -8,7 +8,6 @@
 
 use std::path::Path;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{self, SyncSender};
 use std::sync::{Arc, Mutex};
 
 use super::localize::LocalizerEvent;
@@ -16,9 +15,9 @@ use super::map_feed::{MapFeed, Publisher};
 use super::mapping::{MapObserver, MappedFrame};
 use super::run_view::{ClassView, LiveMap, RunView};
 use super::skip_queue::{SkipQueue, DEFAULT_SKIP_QUEUE_FRAMES};
-use super::stages::{self, MapStage, PoseSink, Poses, SkipPolicy, StageInput};
-use super::trajectory_writer;
-use semlink_nn::segment::Segmenter;
+use super::stages::{self, MapStage, PoseSink, Poses, Segmentation, SkipPolicy, StageInput};
+use super::trajectory_writer::TrajectoryFile;
+use semlink_nn::classes::ClassList;
 
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::trajectory::StampedPose;
@@ -26,13 +25,15 @@ use crate::localize::TrackerConfig;
 use crate::octree::{
     InsertConfig, Palette, RenderConfig, SemanticMapConfig, SemanticOctree, UpAxis,
 };
-use crate::segment::SegmenterChoice;
+use crate::segment::{SegmentationPool, SegmenterChoice};
 use crate::{CloudError, CloudResult};
 
 /// How `serve --map` maps each run.
 #[derive(Debug, Clone)]
 pub struct MapSettings {
     pub segmenter: SegmenterChoice,
+    /// Segmentation threads every run shares (`serve --seg-threads`).
+    pub seg_threads: usize,
     pub resolution_m: f64,
     pub max_depth_m: f64,
     pub policy: SkipPolicy,
@@ -47,11 +48,9 @@ pub const DEFAULT_MAP_SNAPSHOT_S: u64 = 30;
 /// Frames the localizer may hold before the worker waits (and with it the acks).
 pub const LOCALIZER_QUEUE: usize = 8;
 
-/// The live map a run starts with, and the segmenter for [`spawn`]: empty, with the
-/// segmenter's classes, or for a run resumed from disk (`dir`) its last snapshot.
-pub fn live_map(settings: &MapSettings, dir: &Path) -> CloudResult<(LiveMap, Box<dyn Segmenter>)> {
-    let segmenter = settings.segmenter.load()?;
-    let classes = segmenter.classes().clone();
+/// The live map a run starts with: empty, with the segmenters' classes, or for a run
+/// resumed from disk (`dir`) its last snapshot.
+pub fn live_map(settings: &MapSettings, classes: &ClassList, dir: &Path) -> CloudResult<LiveMap> {
     let mut map_cfg = SemanticMapConfig::new(settings.resolution_m, classes.len());
     map_cfg.palette = Some(Palette::new(classes.colors()));
     let cfg = MapperConfig {
@@ -77,16 +76,13 @@ pub fn live_map(settings: &MapSettings, dir: &Path) -> CloudResult<(LiveMap, Box
             color: c.color,
         })
         .collect();
-    Ok((
-        LiveMap {
-            mapper,
-            frames: Arc::new(SkipQueue::new(DEFAULT_SKIP_QUEUE_FRAMES)),
-            feed: Arc::new(MapFeed::default()),
-            classes,
-            resolution_m: settings.resolution_m,
-        },
-        segmenter,
-    ))
+    Ok(LiveMap {
+        mapper,
+        frames: Arc::new(SkipQueue::new(DEFAULT_SKIP_QUEUE_FRAMES)),
+        feed: Arc::new(MapFeed::default()),
+        classes,
+        resolution_m: settings.resolution_m,
+    })
 }
 
 /// The map a resumed run saved (`map.semlink`), when it fits this service's map
@@ -127,18 +123,16 @@ fn stored_map(dir: &Path, cfg: &SemanticMapConfig) -> Option<SemanticOctree> {
 /// mapping; the worker feeds the returned input. The threads end when it is dropped.
 pub fn spawn(
     view: Arc<RunView>,
-    map: Option<(&MapSettings, Box<dyn Segmenter>)>,
+    map: Option<(&MapSettings, Arc<SegmentationPool>)>,
 ) -> CloudResult<StageInput> {
-    let (traj_tx, traj_rx) = mpsc::sync_channel(LOCALIZER_QUEUE);
     let earlier = earlier_poses(&view.dir);
     for p in &earlier {
         view.push_pose(*p);
     }
-    trajectory_writer::spawn(view.dir.clone(), traj_rx, earlier.clone())
-        .map_err(stages::internal)?;
+    let trajectory = TrajectoryFile::new(view.dir.clone(), earlier.clone());
     let map = match (map, &view.map) {
-        (Some((settings, segmenter)), Some(live)) => Some(MapStage {
-            segmenter,
+        (Some((settings, pool)), Some(live)) => Some(MapStage {
+            segmentation: Segmentation::Pool(pool),
             mapper: Arc::clone(&live.mapper),
             queue: Arc::clone(&live.frames),
             policy: settings.policy,
@@ -165,7 +159,7 @@ pub fn spawn(
     };
     let sink = LivePoses {
         view,
-        trajectory: Some(traj_tx),
+        trajectory,
         anchored: Vec::new(),
         earlier,
     };
@@ -182,7 +176,7 @@ type Anchor = (usize, nalgebra::Isometry3<f64>);
 /// keyframe), as the map does.
 struct LivePoses {
     view: Arc<RunView>,
-    trajectory: Option<SyncSender<LocalizerEvent>>,
+    trajectory: TrajectoryFile,
     /// This worker's poses with the keyframe each hangs from.
     anchored: Vec<(StampedPose, Option<Anchor>)>,
     earlier: Vec<StampedPose>,
@@ -236,11 +230,7 @@ impl PoseSink for LivePoses {
                 view.replace_trajectory(all);
             }
         }
-        if let Some(tx) = &self.trajectory {
-            if tx.send(event.clone()).is_err() {
-                self.trajectory = None;
-            }
-        }
+        self.trajectory.event(event);
     }
 }
 

@@ -37,6 +37,7 @@ use crate::decode::{FrameDecoder, SessionFormat};
 use crate::limits::{max_frame_bytes, Limits};
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
+use crate::segment::SegmentationPool;
 use crate::session::SessionStats;
 use crate::{CloudError, CloudResult};
 use live_map::MapSettings;
@@ -71,7 +72,7 @@ pub struct Pipelines {
     max_diff_ns: u64,
     metrics: Arc<Metrics>,
     localize: bool,
-    map: Option<MapSettings>,
+    map: Option<(MapSettings, Arc<SegmentationPool>)>,
     limits: Limits,
     runs: Mutex<HashMap<(String, u64), RunEntry>>,
     /// Every run's view, live and recently finished, in start order.
@@ -99,11 +100,18 @@ impl Pipelines {
         }
     }
 
-    /// Every run also segmented and fused into a live map (implies localization).
-    pub fn with_map(mut self, map: Option<MapSettings>) -> Self {
+    /// Every run also segmented and fused into a live map (implies localization), by
+    /// the segmentation threads they share (started here: the model is loaded now).
+    pub fn with_map(mut self, map: Option<MapSettings>) -> CloudResult<Self> {
         self.localize |= map.is_some();
-        self.map = map;
-        self
+        self.map = match map {
+            Some(settings) => {
+                let pool = SegmentationPool::start(&settings.segmenter, settings.seg_threads)?;
+                Some((settings, Arc::new(pool)))
+            }
+            None => None,
+        };
+        Ok(self)
     }
 
     /// At most this many runs (in all, per robot) have a worker at once.
@@ -187,10 +195,10 @@ impl Pipelines {
             last_sequence: Arc::clone(&last_sequence),
             dump_dir: recorder.dir().to_path_buf(),
         };
-        let (live, segmenter) = match &self.map {
-            Some(settings) => {
-                let (live, segmenter) = live_map::live_map(settings, recorder.dir())?;
-                (Some(live), Some((settings, segmenter)))
+        let (live, segmentation) = match &self.map {
+            Some((settings, pool)) => {
+                let live = live_map::live_map(settings, pool.classes(), recorder.dir())?;
+                (Some(live), Some((settings, Arc::clone(pool))))
             }
             None => (None, None),
         };
@@ -201,7 +209,7 @@ impl Pipelines {
             Arc::clone(&self.metrics),
         ));
         let live = if self.localize {
-            Some(live_map::spawn(Arc::clone(&view), segmenter)?)
+            Some(live_map::spawn(Arc::clone(&view), segmentation)?)
         } else {
             None
         };

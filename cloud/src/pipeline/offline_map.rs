@@ -16,7 +16,7 @@ use super::replay::{
     TrackCodec,
 };
 use super::skip_queue::{SkipQueue, DEFAULT_SKIP_QUEUE_FRAMES};
-use super::stages::{self, MapStage, NoPoses, Poses, SkipPolicy};
+use super::stages::{self, MapStage, NoPoses, Poses, Segmentation, SkipPolicy};
 use crate::fuse::{Mapper, MapperConfig};
 use crate::localize::evaluate::{evaluate, TrajectoryError, DEFAULT_MAX_DIFF_NS};
 use crate::localize::trajectory::{write_tum, StampedPose};
@@ -201,7 +201,7 @@ pub fn map_dump(args: &MapArgs, progress: bool) -> CloudResult<MapReport> {
     let not_segmented = Arc::new(AtomicUsize::new(0));
     let shared = Arc::new(Mutex::new(mapper));
     let map = MapStage {
-        segmenter,
+        segmentation: Segmentation::Own(segmenter),
         mapper: Arc::clone(&shared),
         queue: Arc::new(SkipQueue::new(DEFAULT_SKIP_QUEUE_FRAMES)),
         // As frames come from a robot: every frame is tracked, but when segmentation

@@ -16,7 +16,7 @@
 //! beside this stage: [`SkipQueue::mark_keyframe`] tags a frame still waiting.
 
 use std::collections::VecDeque;
-use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 
 /// Frames a [`SkipQueue`] holds by default before it drops the oldest non-keyframe.
 pub const DEFAULT_SKIP_QUEUE_FRAMES: usize = 8;
@@ -55,6 +55,22 @@ pub struct SkipQueue<T> {
     state: Mutex<State<T>>,
     ready: Condvar,
     capacity: usize,
+    /// Told when a frame arrives or the queue closes, after its lock is released: a
+    /// stage serving several queues ([`SkipQueue::try_take`]) waits on its own signal.
+    waker: Mutex<Option<Waker>>,
+}
+
+/// See [`SkipQueue::set_waker`].
+pub type Waker = Arc<dyn Fn() + Send + Sync>;
+
+/// What [`SkipQueue::try_take`] found.
+#[derive(Debug, PartialEq)]
+pub enum TryTake<T> {
+    /// A frame, and the older ones passed over for it.
+    Frame(T, usize),
+    Empty,
+    /// Closed and empty: no frame will come.
+    Closed,
 }
 
 impl<T> SkipQueue<T> {
@@ -69,6 +85,23 @@ impl<T> SkipQueue<T> {
             }),
             ready: Condvar::new(),
             capacity: capacity.max(1),
+            waker: Mutex::new(None),
+        }
+    }
+
+    /// `wake` is called whenever a frame arrives or the queue closes.
+    pub fn set_waker(&self, wake: Waker) {
+        *self.waker.lock().unwrap_or_else(PoisonError::into_inner) = Some(wake);
+    }
+
+    fn wake(&self) {
+        let waker = self
+            .waker
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone();
+        if let Some(w) = waker {
+            w();
         }
     }
 
@@ -98,6 +131,8 @@ impl<T> SkipQueue<T> {
             dropped += 1;
         }
         self.ready.notify_all();
+        drop(s);
+        self.wake();
         dropped
     }
 
@@ -118,6 +153,8 @@ impl<T> SkipQueue<T> {
             item,
         });
         self.ready.notify_all();
+        drop(s);
+        self.wake();
     }
 
     /// The tracker made this frame a keyframe; no effect once it has been taken (a
@@ -142,6 +179,11 @@ impl<T> SkipQueue<T> {
     pub fn close(&self) {
         self.lock().closed = true;
         self.ready.notify_all();
+        self.wake();
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.lock().closed
     }
 
     pub fn len(&self) -> usize {
@@ -157,27 +199,45 @@ impl<T> SkipQueue<T> {
     pub fn take(&self) -> Option<(T, usize)> {
         let mut s = self.lock();
         loop {
-            if !s.waiting.is_empty() {
-                let at = s
-                    .waiting
-                    .iter()
-                    .rposition(|w| w.keyframe)
-                    .unwrap_or(s.waiting.len() - 1);
-                for _ in 0..at {
-                    if let Some(w) = s.waiting.pop_front() {
-                        s.passed_over(w);
-                    }
-                }
-                let taken = s.waiting.pop_front().map(|w| (w.item, at));
-                // A producer may be waiting for the queue to empty.
-                self.ready.notify_all();
-                return taken;
+            if let Some(taken) = self.pick(&mut s) {
+                return Some(taken);
             }
             if s.closed {
                 return None;
             }
             s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
         }
+    }
+
+    /// [`Self::take`] without waiting.
+    pub fn try_take(&self) -> TryTake<T> {
+        let mut s = self.lock();
+        match self.pick(&mut s) {
+            Some((item, skipped)) => TryTake::Frame(item, skipped),
+            None if s.closed => TryTake::Closed,
+            None => TryTake::Empty,
+        }
+    }
+
+    /// The newest keyframe waiting, else the newest frame, the older ones passed over.
+    fn pick(&self, s: &mut State<T>) -> Option<(T, usize)> {
+        if s.waiting.is_empty() {
+            return None;
+        }
+        let at = s
+            .waiting
+            .iter()
+            .rposition(|w| w.keyframe)
+            .unwrap_or(s.waiting.len() - 1);
+        for _ in 0..at {
+            if let Some(w) = s.waiting.pop_front() {
+                s.passed_over(w);
+            }
+        }
+        let taken = s.waiting.pop_front().map(|w| (w.item, at));
+        // A producer may be waiting for the queue to empty.
+        self.ready.notify_all();
+        taken
     }
 }
 

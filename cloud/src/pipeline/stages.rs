@@ -6,7 +6,9 @@
 //!   every frame: [`StageInput::feed`] waits when it is behind.
 //! - With a map, **segmentation** takes frames from a [`SkipQueue`]: the newest
 //!   keyframe waiting first, then the newest frame (`SkipPolicy::KeyframesFirst`), or
-//!   every frame, the feeder waiting (`SkipPolicy::EveryFrame`).
+//!   every frame, the feeder waiting (`SkipPolicy::EveryFrame`); on a thread of the
+//!   run's own (offline), or on the live service's threads every run shares
+//!   ([`Segmentation::Pool`]).
 //! - **Mapping** fuses each labelled scan at its pose and follows loop closures.
 //! - A **poses** thread hands the localizer's events to the feeder's [`PoseSink`] (a
 //!   report, the live view, the trajectory file), tells the skip queue which frames are
@@ -28,7 +30,7 @@ use super::mapping::{run_mapping, MapObserver, MappingRun, PoseSource, SharedMap
 use super::skip_queue::SkipQueue;
 use crate::localize::trajectory::StampedPose;
 use crate::localize::TrackerConfig;
-use crate::segment::{spawn_segmentation_from, SegmentInput};
+use crate::segment::{spawn_segmentation_from, SegmentInput, SegmentationPool};
 use crate::{CloudError, CloudResult};
 
 /// What segmentation does when it is behind (`serve --map-policy`).
@@ -57,9 +59,17 @@ pub enum Poses {
     Given(Vec<StampedPose>),
 }
 
+/// Who segments a run's frames.
+pub enum Segmentation {
+    /// A thread of the run's own, with this segmenter (an offline command: one run).
+    Own(Box<dyn Segmenter>),
+    /// The live service's threads, shared by every run.
+    Pool(Arc<SegmentationPool>),
+}
+
 /// Segmentation and mapping, when the run builds a map.
 pub struct MapStage {
-    pub segmenter: Box<dyn Segmenter>,
+    pub segmentation: Segmentation,
     pub mapper: SharedMapper,
     pub queue: Arc<SkipQueue<SegmentInput>>,
     pub policy: SkipPolicy,
@@ -276,19 +286,33 @@ pub fn start<S: PoseSink>(
     let (segmentation, mapping, feed) = match map {
         Some(m) => {
             let on_skip: Arc<dyn Fn(usize) + Send + Sync> = Arc::from(m.on_skip);
-            let frames = QueueFrames {
-                queue: Arc::clone(&m.queue),
-                on_skip: Arc::clone(&on_skip),
+            let (scans, seg_thread) = match m.segmentation {
+                Segmentation::Own(segmenter) => {
+                    let frames = QueueFrames {
+                        queue: Arc::clone(&m.queue),
+                        on_skip: Arc::clone(&on_skip),
+                    };
+                    let (scans, thread) = spawn_segmentation_from(
+                        segmenter,
+                        m.max_depth_m,
+                        m.resolution_m,
+                        frames,
+                        1,
+                        m.background,
+                    )
+                    .map_err(internal)?;
+                    (scans, Some(thread))
+                }
+                Segmentation::Pool(pool) => (
+                    pool.join(
+                        Arc::clone(&m.queue),
+                        Arc::clone(&on_skip),
+                        m.max_depth_m,
+                        m.resolution_m,
+                    ),
+                    None,
+                ),
             };
-            let (scans, seg_thread) = spawn_segmentation_from(
-                m.segmenter,
-                m.max_depth_m,
-                m.resolution_m,
-                frames,
-                1,
-                m.background,
-            )
-            .map_err(internal)?;
             let (mapper, mut observer, keep, background) =
                 (m.mapper, m.observer, m.keep_frames, m.background);
             let mapping = std::thread::Builder::new()
@@ -310,7 +334,7 @@ pub fn start<S: PoseSink>(
                 policy: m.policy,
                 on_skip,
             };
-            (Some(seg_thread), Some(mapping), Some(feed))
+            (seg_thread, Some(mapping), Some(feed))
         }
         None => (None, None, None),
     };
@@ -398,7 +422,7 @@ mod tests {
         })
         .expect("mapper");
         let map = MapStage {
-            segmenter: Box::new(Broken(classes)),
+            segmentation: Segmentation::Own(Box::new(Broken(classes))),
             mapper: Arc::new(Mutex::new(mapper)),
             queue: Arc::new(SkipQueue::new(2)),
             // The feeder waits for segmentation: it must not wait for a dead one.

@@ -55,55 +55,69 @@ pub fn spawn_segmentation_from(
             // OpenMP's thread count is per thread: set it here, where libtorch runs, or
             // its two spinning OpenMP workers take the tracker's core.
             tch::set_num_threads(1);
-            let mut camera: Option<(Camera, UndistortGrid, Intrinsics)> = None;
+            let mut camera = None;
             for job in frames {
-                let frame = &job.frame;
-                let fresh = camera.as_ref().is_none_or(|(c, _, k)| {
-                    *k != job.intrinsics || c.width != frame.width() || c.height != frame.height()
-                });
-                if fresh {
-                    let c = Camera::new(&job.intrinsics, frame.width(), frame.height());
-                    let g = UndistortGrid::new(&c);
-                    camera = Some((c, g, job.intrinsics.clone()));
-                }
-                let Some((cam, grid, _)) = camera.as_ref() else {
-                    continue;
-                };
-                let started = Instant::now();
-                let (cols, rows) = grid.size();
-                let result = segmenter
-                    .segment(
-                        &frame.rgb,
-                        Some((&frame.depth, cam.depth_scale as f32)),
-                        cols,
-                        rows,
-                    )
-                    .map_err(|e| CloudError::Internal(format!("segmentation: {e}")))
-                    .map(|labels| {
-                        let segment_ms = started.elapsed().as_secs_f64() * 1e3;
-                        let scan = CameraScan::from_frame(
-                            frame.rgb_stamp_ns,
-                            cam,
-                            grid,
-                            &frame.depth,
-                            &labels,
-                            max_depth_m,
-                            voxel_m,
-                        );
-                        SegmentedFrame {
-                            stamp_ns: frame.rgb_stamp_ns,
-                            scan,
-                            labels: labels.labels(),
-                            grid: (cols, rows),
-                            segment_ms,
-                            labelled_after_ms: job.received.elapsed().as_secs_f64() * 1e3,
-                            received: job.received,
-                        }
-                    });
+                let result =
+                    segment_frame(segmenter.as_ref(), &mut camera, &job, max_depth_m, voxel_m);
                 if tx.send(result).is_err() {
                     return;
                 }
             }
         })?;
     Ok((output, thread))
+}
+
+/// The camera a stream's frames were last segmented with (undistortion grid included),
+/// rebuilt when the intrinsics or the frame size change.
+pub type CameraCache = Option<(Camera, UndistortGrid, Intrinsics)>;
+
+/// Labels one frame and back-projects the labels into a scan.
+pub fn segment_frame(
+    segmenter: &dyn Segmenter,
+    camera: &mut CameraCache,
+    job: &SegmentInput,
+    max_depth_m: f64,
+    voxel_m: f64,
+) -> CloudResult<SegmentedFrame> {
+    let frame = &job.frame;
+    let fresh = camera.as_ref().is_none_or(|(c, _, k)| {
+        *k != job.intrinsics || c.width != frame.width() || c.height != frame.height()
+    });
+    if fresh {
+        let c = Camera::new(&job.intrinsics, frame.width(), frame.height());
+        let g = UndistortGrid::new(&c);
+        *camera = Some((c, g, job.intrinsics.clone()));
+    }
+    let Some((cam, grid, _)) = camera.as_ref() else {
+        return Err(CloudError::Internal("no camera for the frame".into()));
+    };
+    let started = Instant::now();
+    let (cols, rows) = grid.size();
+    let labels = segmenter
+        .segment(
+            &frame.rgb,
+            Some((&frame.depth, cam.depth_scale as f32)),
+            cols,
+            rows,
+        )
+        .map_err(|e| CloudError::Internal(format!("segmentation: {e}")))?;
+    let segment_ms = started.elapsed().as_secs_f64() * 1e3;
+    let scan = CameraScan::from_frame(
+        frame.rgb_stamp_ns,
+        cam,
+        grid,
+        &frame.depth,
+        &labels,
+        max_depth_m,
+        voxel_m,
+    );
+    Ok(SegmentedFrame {
+        stamp_ns: frame.rgb_stamp_ns,
+        scan,
+        labels: labels.labels(),
+        grid: (cols, rows),
+        segment_ms,
+        labelled_after_ms: job.received.elapsed().as_secs_f64() * 1e3,
+        received: job.received,
+    })
 }
