@@ -11,7 +11,7 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{acked, fixture, repo_root, stream, token_file, Cloud, TOKEN};
+use common::{acked, fixture, map_cloud_with, stream, token_file, Cloud, TOKEN};
 use nalgebra::Isometry3;
 use semlink_cloud::localize::read_tum;
 use semlink_cloud::octree::{SemanticOctree, VoxelKey};
@@ -154,18 +154,8 @@ fn trajectory(run_dir: &Path) -> Vec<(u64, Isometry3<f64>)> {
 fn a_cloud_killed_mid_run_continues_the_runs_world_frame_and_map() {
     let work = tempfile::tempdir().unwrap();
     let token = token_file(work.path());
-    let seg = repo_root().join("models/seg");
-    let args = [
-        "--map",
-        "--seg-model",
-        seg.to_str().unwrap(),
-        "--map-policy",
-        "every-frame",
-        "--map-snapshot-s",
-        "1",
-    ];
     // Killed while the run is live (its worker would stay for the default idle).
-    let mut cloud = Cloud::start_with(work.path(), &args);
+    let mut cloud = map_cloud_with(work.path(), &[]);
     let run_dir = cloud.out.join("robot/run-1");
     let snapshot = run_dir.join("map.semlink");
     assert_eq!(
@@ -191,7 +181,7 @@ fn a_cloud_killed_mid_run_continues_the_runs_world_frame_and_map() {
     assert!(!before_kill.is_empty());
     cloud.kill();
 
-    let cloud = Cloud::start_with(work.path(), &[&args[..], &["--run-idle-s", "1"]].concat());
+    let cloud = map_cloud_with(work.path(), &["--run-idle-s", "1"]);
     assert_eq!(acked(&stream(&cloud, &fixture(), &token, 1)), 5);
     // The same frames as one uninterrupted run: what the resumed run should match.
     assert_eq!(acked(&stream(&cloud, &fixture(), &token, 2)), 5);

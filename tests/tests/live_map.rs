@@ -12,24 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{bin, fixture, repo_root, stream, token_file, Cloud, TOKEN};
+use common::{bin, fixture, map_cloud_with, repo_root, stream, token_file, Cloud, TOKEN};
 
 fn map_cloud(work: &Path, idle_s: &str) -> Cloud {
-    let seg = repo_root().join("models/seg");
-    Cloud::start_with(
-        work,
-        &[
-            "--map",
-            "--seg-model",
-            seg.to_str().unwrap(),
-            "--map-policy",
-            "every-frame",
-            "--map-snapshot-s",
-            "1",
-            "--run-idle-s",
-            idle_s,
-        ],
-    )
+    map_cloud_with(work, &["--run-idle-s", idle_s])
 }
 
 fn status(cloud: &Cloud) -> serde_json::Value {

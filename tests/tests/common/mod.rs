@@ -67,6 +67,23 @@ pub fn shared_data(name: &str) -> Option<PathBuf> {
     }
 }
 
+/// `serve --map` with the shipped segmenter, every frame mapped, the live map saved
+/// every second; `extra` after them.
+pub fn map_cloud_with(work: &Path, extra: &[&str]) -> Cloud {
+    let seg = repo_root().join("models/seg");
+    let mut args = vec![
+        "--map",
+        "--seg-model",
+        seg.to_str().expect("UTF-8 path"),
+        "--map-policy",
+        "every-frame",
+        "--map-snapshot-s",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    Cloud::start_with(work, &args)
+}
+
 pub fn token_file(dir: &Path) -> PathBuf {
     let p = dir.join("token");
     std::fs::write(&p, format!("{TOKEN}\n")).expect("write token");
