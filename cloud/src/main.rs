@@ -300,13 +300,6 @@ fn main() -> Result<()> {
                 snapshot_every: (map_snapshot_s > 0)
                     .then(|| std::time::Duration::from_secs(map_snapshot_s)),
             });
-            if let Some(settings) = &map {
-                // Fail at start, not at the first robot's first frame.
-                settings
-                    .segmenter
-                    .load()
-                    .context("--map: cannot load the segmentation model")?;
-            }
             let token = match &token_file {
                 Some(f) => {
                     let token = std::fs::read_to_string(f)

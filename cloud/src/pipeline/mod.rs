@@ -101,12 +101,18 @@ impl Pipelines {
     }
 
     /// Every run also segmented and fused into a live map (implies localization), by
-    /// the segmentation threads they share (started here: the model is loaded now).
+    /// the segmentation threads they share. They load the model here, so that `serve`
+    /// fails at start, not at the first robot's first frame.
     pub fn with_map(mut self, map: Option<MapSettings>) -> CloudResult<Self> {
         self.localize |= map.is_some();
         self.map = match map {
             Some(settings) => {
-                let pool = SegmentationPool::start(&settings.segmenter, settings.seg_threads)?;
+                let pool = SegmentationPool::start(&settings.segmenter, settings.seg_threads)
+                    .map_err(|e| {
+                        CloudError::Internal(format!(
+                            "--map: cannot load the segmentation model: {e}"
+                        ))
+                    })?;
                 Some((settings, Arc::new(pool)))
             }
             None => None,

@@ -197,17 +197,11 @@ fn serve_runs(shared: &Shared, segmenter: Box<dyn Segmenter>) {
                 run.voxel_m,
             )
         };
-        match deliver(&run, result) {
-            Delivery::Parked => {}
-            Delivery::Taken => {
-                run.busy.store(false, Ordering::Release);
-                // The run may have more waiting (a frame arrived while it was busy).
-                shared.signal();
-            }
-            Delivery::Gone => {
-                run.busy.store(false, Ordering::Release);
-                run.queue.close();
-            }
+        if !matches!(deliver(&run, result), Delivery::Parked) {
+            run.busy.store(false, Ordering::Release);
+            // The run may have more waiting (a frame arrived while it was busy), or be
+            // gone: the next look at the runs serves it or lets it leave.
+            shared.signal();
         }
     }
 }
@@ -216,8 +210,8 @@ enum Delivery {
     Taken,
     /// The mapping thread has no room yet: kept in the run, offered again.
     Parked,
-    /// The mapping thread has ended: the run leaves the pool (its queue is closed by
-    /// the caller, outside the pool's lock: closing wakes the pool).
+    /// The mapping thread has ended: the run leaves the pool at the next look at the
+    /// runs, which closes its queue.
     Gone,
 }
 
@@ -279,7 +273,9 @@ fn next_job(shared: &Shared) -> Option<(Arc<PoolRun>, SegmentInput)> {
             }
         }
         // A run leaves once it is gone and nothing of it is in a pool thread: dropping
-        // it drops its scan sender, which ends its mapping thread's input.
+        // it drops its scan sender, which ends its mapping thread's input, and its
+        // queue is closed (outside the pool's lock: closing wakes the pool), so that
+        // its feeder never waits for it.
         let mut left = Vec::new();
         state.runs.retain(|r| {
             let leave = r.gone.load(Ordering::Acquire) && !r.busy.load(Ordering::Acquire);
