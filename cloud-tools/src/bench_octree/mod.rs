@@ -104,6 +104,8 @@ pub struct BenchReport {
     pub max_range_m: f64,
     pub points: usize,
     pub threads_all: usize,
+    /// The vector instructions our ray casting runs on here: "avx2" or "sse2".
+    pub ray_casting_simd: &'static str,
     pub octomap_binary: Option<String>,
     /// Whether liboctomap was built with OpenMP (it runs on OMP_NUM_THREADS=1 here anyway).
     pub octomap_openmp: Option<bool>,
@@ -335,6 +337,7 @@ pub fn run(args: &BenchOctreeArgs) -> CloudResult<BenchReport> {
             max_range_m: args.max_range_m,
             points,
             threads_all: rayon::current_num_threads(),
+            ray_casting_simd: semlink_cloud::octree::raycast::simd_in_use(),
             octomap_binary: bin.as_ref().map(|b| b.display().to_string()),
             octomap_openmp: openmp,
             resolutions,
@@ -348,12 +351,13 @@ impl BenchReport {
     pub fn table(&self) -> String {
         let mut s = format!(
             "{}: {} frames, stride {}, max range {} m, {} points per resolution; ray casting on \
-             both sides; ours on 1 and {} threads; OctoMap OcTree::insertPointCloud single-threaded{}\n",
+             both sides (ours in {}); ours on 1 and {} threads; OctoMap OcTree::insertPointCloud single-threaded{}\n",
             self.dump,
             self.frames,
             self.stride,
             self.max_range_m,
             self.points,
+            self.ray_casting_simd,
             self.threads_all,
             match self.octomap_openmp {
                 Some(false) => " (liboctomap built without OpenMP)",

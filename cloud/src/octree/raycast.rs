@@ -3,21 +3,21 @@
 //! throughput. A DDA step is a short chain of dependent operations (pick the
 //! smallest crossing, advance it, compare); one ray at a time leaves the CPU
 //! waiting on that chain and on mispredicted branches, so `LANES` (4) rays are
-//! walked in lock step, each step branch-free (the compiler turns it into
-//! packed SSE2): the axis is chosen by masks, and the "reached the end cell"
+//! walked in lock step, each step branch-free (packed SSE2 or AVX2, see
+//! `lanes`): the axis is chosen by masks, and the "reached the end cell"
 //! test becomes a step count (a ray can only be in its end cell after
 //! exactly `Σ|Δkey|` steps, each step moving one axis towards it). Each lane
 //! also carries its cell's index in the key set's bitset, advanced by a
-//! per-axis stride, so a visited cell goes straight to its bit. `tests::walker_matches_compute_ray_keys` checks the cells against the
+//! per-axis stride, so a visited cell goes straight to its bit.
+//! `tests::walker_matches_compute_ray_keys` checks the cells against the
 //! one-ray reference.
 
 use super::key::{KeyCoder, VoxelKey};
 use super::keyset::{Grid, KeyBits};
 use super::ray::{for_each_ray_key, norm_f32, sub_f32};
-use wide::{f64x4, CmpEq, CmpGt, CmpLt};
+use lanes::{unbias, Lanes, Portable, Stepper, LANES};
 
-/// Rays walked together: one `f64x4` per field.
-const LANES: usize = 4;
+mod lanes;
 
 /// A ray's end point and its cell (the caller computed it already).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,88 +119,6 @@ impl Origin {
         }
         Some(lane)
     }
-}
-
-/// `2^52`: an integer `n` with `0 <= n < 2^31` is stored as `2^52 + n`, whose
-/// low mantissa bits are `n` itself, so it can be read out without a
-/// (saturating, branchy) float-to-int conversion.
-const BIAS: f64 = 4_503_599_627_370_496.0;
-
-/// The state of [`LANES`] rays, an array per field that a step loads as
-/// one packed `f64` vector (keys, cell indices and counts are small
-/// integers, exact in `f64`), so that a step is the same few packed
-/// operations for all of them, and a lane is refilled by plain stores.
-#[derive(Debug, Clone, Copy, Default)]
-struct Lanes {
-    t: [[f64; LANES]; 3],
-    dt: [[f64; LANES]; 3],
-    didx: [[f64; LANES]; 3],
-    /// Biased by [`BIAS`].
-    idx: [f64; LANES],
-    end_idx: [f64; LANES],
-    length: [f64; LANES],
-    /// The rest of each lane's [`Lane`] (the stepping state is above).
-    rest: [Lane; LANES],
-}
-
-impl Lanes {
-    #[inline(always)]
-    fn set(&mut self, l: usize, lane: &Lane) {
-        for i in 0..3 {
-            self.t[i][l] = lane.t[i];
-            self.dt[i][l] = lane.dt[i];
-            self.didx[i][l] = f64::from(lane.didx[i]);
-        }
-        self.idx[l] = BIAS + f64::from(lane.idx);
-        self.end_idx[l] = BIAS + f64::from(lane.end_idx);
-        self.length[l] = lane.length;
-        self.rest[l] = *lane;
-    }
-
-    /// Lane `l` as a [`Lane`] (to finish it alone): its cell index and
-    /// crossing times from here, its key recomputed from the index.
-    fn get(&self, l: usize, grid: &Grid) -> Lane {
-        let mut lane = self.rest[l];
-        lane.t = [0, 1, 2].map(|i| self.t[i][l]);
-        lane.idx = unbias(self.idx[l]);
-        lane.key = grid.rel_key(lane.idx);
-        let travelled: i32 = (0..3)
-            .map(|i| (lane.key[i] - self.rest[l].key[i]).abs())
-            .sum();
-        lane.remaining = self.rest[l].remaining - travelled;
-        lane
-    }
-
-    /// One DDA step of every lane; bit `l` of the result set when lane `l` is done.
-    #[inline(always)]
-    fn step(&mut self) -> u32 {
-        let [t0, t1, t2] = self.t.map(f64x4::new);
-        // OctoMap's choice: t0 < t1 ? (t0 < t2 ? 0 : 2) : (t1 < t2 ? 1 : 2),
-        // as all-ones / all-zeros lane masks.
-        let c01 = t0.cmp_lt(t1);
-        let s0 = c01 & t0.cmp_lt(t2);
-        let s1 = !c01 & t1.cmp_lt(t2);
-        let s2 = !(s0 | s1);
-        let [d0, d1, d2] = self.dt.map(f64x4::new);
-        // A masked-off increment is +0.0, which leaves t (>= 0) as it was.
-        let (n0, n1, n2) = (t0 + (s0 & d0), t1 + (s1 & d1), t2 + (s2 & d2));
-        self.t = [n0.to_array(), n1.to_array(), n2.to_array()];
-        let [i0, i1, i2] = self.didx.map(f64x4::new);
-        let idx = f64x4::new(self.idx) + ((s0 & i0) | (s1 & i1) | (s2 & i2));
-        self.idx = idx.to_array();
-        // std::min(std::min(t0, t1), t2), as OctoMap takes it (no NaNs here).
-        let m = n0.fast_min(n1).fast_min(n2);
-        // In the end cell: its index, which no other cell of the box has (the
-        // ray's cells are all in the box, see `Sink::visit`).
-        let at_end = idx.cmp_eq(f64x4::new(self.end_idx));
-        (at_end | m.cmp_gt(f64x4::new(self.length))).move_mask() as u32
-    }
-}
-
-/// The integer `n` of a biased `2^52 + n` (`0 <= n < 2^31`).
-#[inline(always)]
-fn unbias(x: f64) -> i32 {
-    (x.to_bits() as u32) as i32
 }
 
 /// One DDA step of one ray; `true` with `lane.key` a free cell, `false` when done.
@@ -350,8 +268,38 @@ pub fn cast_rays(
     cast_rays_dense(coder, origin, rays, seen, out);
 }
 
-#[inline(always)]
+/// The vector instructions `cast_rays` runs on this CPU: "avx2" or "sse2"
+/// ("portable" off x86-64).
+pub fn simd_in_use() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    let simd = if pulp::x86::V3::is_available() {
+        "avx2"
+    } else {
+        "sse2"
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let simd = "portable";
+    simd
+}
+
+/// The walk with the widest vectors the CPU has (see `lanes`).
 fn cast_rays_dense(
+    coder: &KeyCoder,
+    origin: [f32; 3],
+    rays: &[RayEnd],
+    seen: &mut KeyBits,
+    out: &mut Vec<VoxelKey>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v3) = pulp::x86::V3::try_new() {
+        return v3.vectorize(|| walk(lanes::Avx2(v3), coder, origin, rays, seen, out));
+    }
+    walk(Portable, coder, origin, rays, seen, out);
+}
+
+#[inline(always)]
+fn walk<S: Stepper>(
+    stepper: S,
     coder: &KeyCoder,
     origin: [f32; 3],
     rays: &[RayEnd],
@@ -392,7 +340,7 @@ fn cast_rays_dense(
     }
     // All lanes busy while rays remain.
     loop {
-        let done = lanes.step();
+        let done = stepper.step(&mut lanes);
         for (l, i) in lanes.idx.iter().enumerate() {
             if done & (1 << l) == 0 {
                 sink.visit_index(unbias(*i));

@@ -180,8 +180,27 @@ pub fn compute_update(
 #[inline]
 fn ray_end(o: [f32; 3], p: [f32; 3], max_range_m: Option<f64>) -> Option<[f32; 3]> {
     match max_range_m {
-        Some(r) if norm_f32(sub_f32(p, o)) > r => None,
+        Some(r) if farther_than(sub_f32(p, o), r) => None,
         _ => Some(p),
+    }
+}
+
+/// `norm_f32(v) > r`, OctoMap's range test (the square root, in double, of
+/// the f32 sum of squares), deciding by the squares unless they are within
+/// a millionth of each other: the square root is monotonic and correctly
+/// rounded, so away from that band it cannot change the answer, and it is a
+/// long-latency instruction on every end point of every scan.
+#[inline]
+fn farther_than(v: [f32; 3], r: f64) -> bool {
+    const BAND: f64 = 1e-6;
+    let sq = f64::from(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    let r2 = r * r;
+    if r > 0.0 && sq < r2 * (1.0 - BAND) {
+        false
+    } else if r > 0.0 && sq > r2 * (1.0 + BAND) {
+        true
+    } else {
+        norm_f32(v) > r
     }
 }
 
@@ -328,6 +347,34 @@ mod tests {
                 .count();
             assert_eq!(out.out_of_range, expected_far, "{cfg:?}");
         }
+    }
+
+    #[test]
+    fn the_range_test_is_the_square_roots() {
+        let mut rng = 0x1234_5678_9abc_def0u64;
+        let mut rand = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f32 / (1u64 << 53) as f32
+        };
+        for r in [5.0, 0.3, 1e-3, 0.0, -1.0, f64::INFINITY] {
+            for _ in 0..20_000 {
+                let v = [rand() - 0.5, rand() - 0.5, rand() - 0.5].map(|c| c * 4.0 * r as f32);
+                let v = if r.is_finite() {
+                    v
+                } else {
+                    [rand(), 1e30, 0.0]
+                };
+                // Points at the boundary too: the direction scaled to length r.
+                let n = norm_f32(v) as f32;
+                let at = v.map(|c| if n > 0.0 { c / n * r as f32 } else { c });
+                for v in [v, at] {
+                    assert_eq!(farther_than(v, r), norm_f32(v) > r, "{v:?} {r}");
+                }
+            }
+        }
+        assert!(!farther_than([f32::NAN, 0.0, 0.0], 1.0));
     }
 
     #[test]

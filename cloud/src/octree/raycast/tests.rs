@@ -46,13 +46,39 @@ fn walker_matches_compute_ray_keys() {
         for e in &ends {
             bbox.include(coder.key_from_f32(*e).expect("in tree"));
         }
+        let rays = ray_ends(&coder, &ends);
         let mut seen = KeyBits::default();
         seen.reset(bbox.grown(1));
-        let mut got = Vec::new();
-        cast_rays(&coder, o, &ray_ends(&coder, &ends), &mut seen, &mut got);
-        let got_set: std::collections::HashSet<VoxelKey> = got.iter().copied().collect();
-        assert_eq!(got.len(), got_set.len(), "a cell listed twice");
-        assert_eq!(got_set, set, "at {res} m");
-        seen.clear(&got);
+        for (stepper, cast) in casts() {
+            let mut got = Vec::new();
+            cast(&coder, o, &rays, &mut seen, &mut got);
+            let got_set: std::collections::HashSet<VoxelKey> = got.iter().copied().collect();
+            assert_eq!(got.len(), got_set.len(), "{stepper}: a cell listed twice");
+            assert_eq!(got_set, set, "{stepper} at {res} m");
+            seen.clear(&got);
+        }
     }
+}
+
+pub(super) type Cast = fn(&KeyCoder, [f32; 3], &[RayEnd], &mut KeyBits, &mut Vec<VoxelKey>);
+
+/// `cast_rays` and each stepper it may pick, whichever this CPU has, so that
+/// a machine with AVX2 checks the SSE2 walk as well.
+pub(super) fn casts() -> Vec<(&'static str, Cast)> {
+    let mut casts: Vec<(&'static str, Cast)> = vec![
+        ("cast_rays", cast_rays),
+        ("portable", |c, o, r, s, out| {
+            walk(Portable, c, o, r, s, out)
+        }),
+    ];
+    #[cfg(target_arch = "x86_64")]
+    if pulp::x86::V3::is_available() {
+        casts.push(("avx2", |c, o, r, s, out| {
+            let v3 = pulp::x86::V3::try_new().expect("available");
+            v3.vectorize(|| walk(lanes::Avx2(v3), c, o, r, s, out))
+        }));
+    } else {
+        eprintln!("this CPU has no AVX2: its walk is not checked here");
+    }
+    casts
 }

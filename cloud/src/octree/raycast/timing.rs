@@ -7,7 +7,13 @@ use super::*;
 #[test]
 #[ignore]
 fn steps_per_second() {
-    let coder = KeyCoder::new(0.02);
+    for res in [0.05, 0.02] {
+        steps_per_second_at(res);
+    }
+}
+
+fn steps_per_second_at(res: f64) {
+    let coder = KeyCoder::new(res);
     let o = [0.1f32, 0.2, 0.3];
     let ends: Vec<[f32; 3]> = (0..240)
         .flat_map(|v| {
@@ -29,26 +35,38 @@ fn steps_per_second() {
     for e in &ends {
         for_each_ray_key(&coder, o, *e, |_| steps += 1);
     }
-    let (mut best_dda, mut best_cast, mut cells, mut n) = (f64::MAX, f64::MAX, 0, 0u64);
+    let casts = tests::casts();
+    let rays = tests::ray_ends(&coder, &ends);
+    let (mut best_dda, mut n) = (f64::MAX, 0u64);
+    let mut best_cast = vec![f64::MAX; casts.len()];
+    let mut cells = 0;
+    let mut seen = KeyBits::default();
+    seen.reset(bbox.grown(1));
+    let mut out = Vec::new();
     for _ in 0..15 {
         let t = std::time::Instant::now();
         for e in &ends {
             for_each_ray_key(&coder, o, *e, |k| n += u64::from(k.0[0]));
         }
         best_dda = best_dda.min(t.elapsed().as_secs_f64());
-        let mut seen = KeyBits::default();
-        seen.reset(bbox.grown(1));
-        let mut out = Vec::new();
-        let rays = tests::ray_ends(&coder, &ends);
-        let t = std::time::Instant::now();
-        cast_rays(&coder, o, &rays, &mut seen, &mut out);
-        best_cast = best_cast.min(t.elapsed().as_secs_f64());
-        cells = out.len();
-        seen.clear(&out);
+        for ((_, cast), best) in casts.iter().zip(&mut best_cast) {
+            out.clear();
+            let t = std::time::Instant::now();
+            cast(&coder, o, &rays, &mut seen, &mut out);
+            *best = best.min(t.elapsed().as_secs_f64());
+            cells = out.len();
+            seen.clear(&out);
+        }
     }
+    let per_step = |s: f64| s * 1e9 / steps as f64;
+    let casts: Vec<String> = casts
+        .iter()
+        .zip(&best_cast)
+        .map(|((name, _), best)| format!("{name} {:.2}", per_step(*best)))
+        .collect();
     println!(
-        "{steps} steps ({n}): reference DDA {:.2} ns/step, cast_rays {:.2} ns/step, {cells} cells",
-        best_dda * 1e9 / steps as f64,
-        best_cast * 1e9 / steps as f64,
+        "{res} m: {steps} steps ({n}), {cells} cells; ns/step: reference DDA {:.2}, {}",
+        per_step(best_dda),
+        casts.join(", "),
     );
 }
