@@ -69,31 +69,34 @@ pub fn encode(pixels: &[u16], width: usize) -> Vec<u8> {
         }
     }
     let mut last = 0i32;
-    for (i, &v) in index.iter().enumerate() {
-        if v == 0 {
-            continue;
-        }
-        let (ctx, pred) = context(&index, width, i, last);
-        let r = i32::from(v) - pred;
-        enc.bit(&mut m.zero[ctx], r != 0);
-        if r != 0 {
-            enc.bit(&mut m.sign[ctx], r < 0);
-            let mag = r.unsigned_abs() - 1;
-            for k in 0..UNARY {
-                let more = mag > k;
-                enc.bit(
-                    &mut m.magnitude[ctx][(k as usize).min(MAG_MODELS - 1)],
-                    more,
-                );
-                if !more {
-                    break;
+    for (y, row) in index.chunks(width).enumerate() {
+        for (x, &v) in row.iter().enumerate() {
+            if v == 0 {
+                continue;
+            }
+            let i = y * width + x;
+            let (ctx, pred) = context(&index, width, x, i, last);
+            let r = i32::from(v) - pred;
+            enc.bit(&mut m.zero[ctx], r != 0);
+            if r != 0 {
+                enc.bit(&mut m.sign[ctx], r < 0);
+                let mag = r.unsigned_abs() - 1;
+                for k in 0..UNARY {
+                    let more = mag > k;
+                    enc.bit(
+                        &mut m.magnitude[ctx][(k as usize).min(MAG_MODELS - 1)],
+                        more,
+                    );
+                    if !more {
+                        break;
+                    }
+                }
+                if mag >= UNARY {
+                    m.escape.encode(&mut enc, mag - UNARY);
                 }
             }
-            if mag >= UNARY {
-                m.escape.encode(&mut enc, mag - UNARY);
-            }
+            last = i32::from(v);
         }
-        last = i32::from(v);
     }
     enc.finish()
 }
@@ -154,40 +157,44 @@ pub fn decode(data: &[u8], width: usize, height: usize) -> RgbdResult<Vec<u16>> 
         return Err(err("truncated"));
     }
     let mut last = 0i32;
-    for i in 0..total {
-        if !valid[i] {
-            continue;
-        }
-        let (ctx, pred) = context(&index, width, i, last);
-        let mut r = 0i32;
-        if dec.bit(&mut m.zero[ctx]) {
-            let negative = dec.bit(&mut m.sign[ctx]);
-            let mut mag = 0u32;
-            while mag < UNARY && dec.bit(&mut m.magnitude[ctx][(mag as usize).min(MAG_MODELS - 1)])
-            {
-                mag += 1;
+    for y in 0..height {
+        for x in 0..width {
+            let i = y * width + x;
+            if !valid[i] {
+                continue;
             }
-            if mag >= UNARY {
-                mag = m
-                    .escape
-                    .decode(&mut dec)
-                    .ok_or_else(|| err("bad escape"))?
-                    .saturating_add(UNARY);
+            let (ctx, pred) = context(&index, width, x, i, last);
+            let mut r = 0i32;
+            if dec.bit(&mut m.zero[ctx]) {
+                let negative = dec.bit(&mut m.sign[ctx]);
+                let mut mag = 0u32;
+                while mag < UNARY
+                    && dec.bit(&mut m.magnitude[ctx][(mag as usize).min(MAG_MODELS - 1)])
+                {
+                    mag += 1;
+                }
+                if mag >= UNARY {
+                    mag = m
+                        .escape
+                        .decode(&mut dec)
+                        .ok_or_else(|| err("bad escape"))?
+                        .saturating_add(UNARY);
+                }
+                let abs = i64::from(mag) + 1;
+                r = i32::try_from(if negative { -abs } else { abs })
+                    .map_err(|_| err("residual out of range"))?;
             }
-            let abs = i64::from(mag) + 1;
-            r = i32::try_from(if negative { -abs } else { abs })
-                .map_err(|_| err("residual out of range"))?;
-        }
-        let v = pred
-            .checked_add(r)
-            .ok_or_else(|| err("residual out of range"))?;
-        if v < 1 || v as usize > n {
-            return Err(err("palette index out of range"));
-        }
-        index[i] = v as u16;
-        last = v;
-        if dec.overrun() {
-            return Err(err("truncated"));
+            let v = pred
+                .checked_add(r)
+                .ok_or_else(|| err("residual out of range"))?;
+            if v < 1 || v as usize > n {
+                return Err(err("palette index out of range"));
+            }
+            index[i] = v as u16;
+            last = v;
+            if dec.overrun() {
+                return Err(err("truncated"));
+            }
         }
     }
     Ok(index.into_iter().map(|i| palette[usize::from(i)]).collect())
@@ -210,12 +217,13 @@ fn build_palette(pixels: &[u16]) -> (Vec<u16>, Vec<u16>) {
     (palette, lut)
 }
 
-/// Context and prediction of pixel `i` from its causal neighbours. A neighbour
-/// is valid when its index is non-zero: all four precede `i` in raster order, so
-/// the decoder sees exactly what the encoder saw.
+/// Context and prediction of pixel `i` (column `x`) from its causal neighbours. A
+/// neighbour is valid when its index is non-zero: all four precede `i` in raster
+/// order, so the decoder sees exactly what the encoder saw. The caller passes the
+/// column it already knows (no division per pixel: 3–10 % of the encoder's time).
 #[inline]
-fn context(index: &[u16], width: usize, i: usize, last: i32) -> (usize, i32) {
-    let x = i % width;
+fn context(index: &[u16], width: usize, x: usize, i: usize, last: i32) -> (usize, i32) {
+    debug_assert_eq!(x, i % width);
     if i > width && x > 0 && x + 1 < width {
         // Interior pixel: one bounds check for the upper row.
         let up = &index[i - width - 1..i - width + 2];
