@@ -32,6 +32,9 @@ pub mod tree;
 pub mod tree_update;
 pub mod update;
 
+#[cfg(test)]
+mod test_rand;
+
 pub use insert::OccupancyOctree;
 pub use key::{KeyCoder, VoxelKey};
 pub use occupancy::{Occupancy, OccupancyModel, OccupancyParams};

@@ -152,13 +152,7 @@ mod tests {
     #[test]
     fn ray_keys_are_the_cells_the_segment_crosses() {
         let coder = KeyCoder::new(0.05);
-        let mut rng = 0x2545_f491_4f6c_dd1du64;
-        let mut rand = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rand = super::super::test_rand::uniform(0x2545_f491_4f6c_dd1d);
         let mut ray = KeyRay::new();
         for _ in 0..500 {
             let o = [0, 1, 2].map(|_| (rand() * 4.0 - 2.0) as f32);

@@ -332,13 +332,7 @@ mod tests {
     #[test]
     fn batched_and_one_by_one_updates_build_the_same_tree() {
         let m = OccupancyModel::default();
-        let mut rng = 0x1234_5678_9abc_def1u64;
-        let mut next = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            rng
-        };
+        let mut next = super::super::test_rand::xorshift(0x1234_5678_9abc_def1);
         let mut batched = Octree::<Occupancy>::new(0.1).expect("tree");
         let mut single = Octree::<Occupancy>::new(0.1).expect("tree");
         for _round in 0..5 {
@@ -350,7 +344,7 @@ mod tests {
                     32760 + ((r >> 8) % 16) as u16,
                     32760 + ((r >> 16) % 8) as u16,
                 ]);
-                set.insert(k, (r >> 40) % 3 == 0);
+                set.insert(k, (r >> 40).is_multiple_of(3));
             }
             let updates: Vec<_> = set.into_iter().collect();
             apply_tree(&mut batched, &updates);

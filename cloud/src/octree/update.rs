@@ -288,13 +288,8 @@ mod tests {
     }
 
     fn scan(n: usize, seed: u64) -> Vec<Point3<f32>> {
-        let mut rng = seed;
-        let mut rand = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f32 / (1u64 << 53) as f32
-        };
+        let mut uniform = super::super::test_rand::uniform(seed);
+        let mut rand = move || uniform() as f32;
         (0..n)
             .map(|i| {
                 // A wall at z ≈ 2-3 m and some far points.
@@ -351,13 +346,8 @@ mod tests {
 
     #[test]
     fn the_range_test_is_the_square_roots() {
-        let mut rng = 0x1234_5678_9abc_def0u64;
-        let mut rand = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            (rng >> 11) as f32 / (1u64 << 53) as f32
-        };
+        let mut uniform = super::super::test_rand::uniform(0x1234_5678_9abc_def0);
+        let mut rand = move || uniform() as f32;
         for r in [5.0, 0.3, 1e-3, 0.0, -1.0, f64::INFINITY] {
             for _ in 0..20_000 {
                 let v = [rand() - 0.5, rand() - 0.5, rand() - 0.5].map(|c| c * 4.0 * r as f32);

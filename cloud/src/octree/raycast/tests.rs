@@ -10,13 +10,7 @@ pub(super) fn ray_ends(coder: &KeyCoder, ends: &[[f32; 3]]) -> Vec<RayEnd> {
 
 #[test]
 fn walker_matches_compute_ray_keys() {
-    let mut rng = 0x9e37_79b9_7f4a_7c15u64;
-    let mut rand = move || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rand = super::super::test_rand::uniform(0x9e37_79b9_7f4a_7c15);
     for res in [0.05, 0.02, 0.1] {
         let coder = KeyCoder::new(res);
         let o = [0.3f32, -0.2, 1.1];
