@@ -193,15 +193,17 @@ fn ray_end(o: [f32; 3], p: [f32; 3], max_range_m: Option<f64>) -> Option<[f32; 3
 #[inline]
 fn farther_than(v: [f32; 3], r: f64) -> bool {
     const BAND: f64 = 1e-6;
-    let sq = f64::from(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    let r2 = r * r;
-    if r > 0.0 && sq < r2 * (1.0 - BAND) {
-        false
-    } else if r > 0.0 && sq > r2 * (1.0 + BAND) {
-        true
-    } else {
-        norm_f32(v) > r
+    if r > 0.0 {
+        let sq = f64::from(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+        let r2 = r * r;
+        if sq < r2 * (1.0 - BAND) {
+            return false;
+        }
+        if sq > r2 * (1.0 + BAND) {
+            return true;
+        }
     }
+    norm_f32(v) > r
 }
 
 /// OctoMap's `origin + (p - origin).normalized() * (float) maxrange`.

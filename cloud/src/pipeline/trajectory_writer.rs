@@ -34,21 +34,21 @@ impl TrajectoryFile {
     }
 
     fn open(&mut self) -> std::io::Result<&mut File> {
-        if self.file.is_none() {
-            std::fs::create_dir_all(&self.dir)?;
-            let path = self.path();
-            let f = if path.is_file() {
-                std::fs::OpenOptions::new().append(true).open(&path)?
-            } else {
-                let mut f = File::create(&path)?;
-                f.write_all(b"# semlink-cloud live trajectory (camera to world)\n# timestamp tx ty tz qx qy qz qw\n")?;
-                f
-            };
-            self.file = Some(f);
-        }
-        self.file
-            .as_mut()
-            .ok_or_else(|| std::io::Error::other("trajectory file not open"))
+        let f = match self.file.take() {
+            Some(f) => f,
+            None => {
+                std::fs::create_dir_all(&self.dir)?;
+                let path = self.path();
+                if path.is_file() {
+                    std::fs::OpenOptions::new().append(true).open(&path)?
+                } else {
+                    let mut f = File::create(&path)?;
+                    f.write_all(b"# semlink-cloud live trajectory (camera to world)\n# timestamp tx ty tz qx qy qz qw\n")?;
+                    f
+                }
+            }
+        };
+        Ok(self.file.insert(f))
     }
 
     pub fn event(&mut self, event: &LocalizerEvent) {

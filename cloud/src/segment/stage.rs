@@ -80,16 +80,19 @@ pub fn segment_frame(
     voxel_m: f64,
 ) -> CloudResult<SegmentedFrame> {
     let frame = &job.frame;
-    let fresh = camera.as_ref().is_none_or(|(c, _, k)| {
-        *k != job.intrinsics || c.width != frame.width() || c.height != frame.height()
-    });
-    if fresh {
-        let c = Camera::new(&job.intrinsics, frame.width(), frame.height());
-        let g = UndistortGrid::new(&c);
-        *camera = Some((c, g, job.intrinsics.clone()));
-    }
-    let Some((cam, grid, _)) = camera.as_ref() else {
-        return Err(CloudError::Internal("no camera for the frame".into()));
+    let (cam, grid, _) = match camera.take() {
+        Some(cached)
+            if cached.2 == job.intrinsics
+                && cached.0.width == frame.width()
+                && cached.0.height == frame.height() =>
+        {
+            camera.insert(cached)
+        }
+        _ => {
+            let c = Camera::new(&job.intrinsics, frame.width(), frame.height());
+            let g = UndistortGrid::new(&c);
+            camera.insert((c, g, job.intrinsics.clone()))
+        }
     };
     let started = Instant::now();
     let (cols, rows) = grid.size();
