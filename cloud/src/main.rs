@@ -144,6 +144,10 @@ enum Command {
         /// fails (the tracker before the local map), for comparison.
         #[arg(long)]
         keyframe_first: bool,
+        /// Keep OpenCV's PnP refinement of the local map's pose instead of
+        /// motion-only BA with the frame's depth, for comparison.
+        #[arg(long)]
+        no_motion_ba: bool,
         #[arg(long)]
         json: bool,
     },
@@ -191,6 +195,7 @@ fn main() -> Result<()> {
             icp_refine,
             local_ba,
             keyframe_first,
+            no_motion_ba,
             json,
         } => {
             let selection = FrameSelection {
@@ -207,6 +212,7 @@ fn main() -> Result<()> {
                 icp_refine,
                 local_ba,
                 local_map_first: !keyframe_first,
+                motion_only_ba: !no_motion_ba,
                 ..TrackerConfig::default()
             };
             let report = ColourPath::new(codec, jpeg_quality, &learned, &h264)

@@ -96,16 +96,27 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                 tx.send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
                     .is_ok()
             };
-            // One BA job at a time; its result is taken when the next keyframe
-            // is made (or at the end), so a replay gives the same poses every
-            // time. The wait is rare: a BA takes less than the frames between
-            // two keyframes.
+            // One BA job at a time, for the newest keyframe when the last one
+            // is done; its result is taken before the first frame after it
+            // arrives, never waited for (tracking does not block on local BA)
+            // except at the end.
             let mut ba_outstanding = false;
-            let take_ba = |tracker: &mut Tracker, outstanding: &mut bool| {
-                if std::mem::take(outstanding) {
-                    if let Ok(Some(result)) = ba_done.recv() {
+            let take_ba = |tracker: &mut Tracker, outstanding: &mut bool, wait: bool| {
+                if !*outstanding {
+                    return;
+                }
+                let result = if wait {
+                    ba_done.recv().ok()
+                } else {
+                    ba_done.try_recv().ok()
+                };
+                if let Some(result) = result {
+                    *outstanding = false;
+                    if let Some(result) = result {
                         tracker.apply_ba(result);
                     }
+                } else if wait {
+                    *outstanding = false;
                 }
             };
             for LocalizerInput {
@@ -133,9 +144,9 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     }
                     moved = true;
                 }
+                take_ba(&mut tracker, &mut ba_outstanding, false);
                 let mut out = tracker.track(&frame, &intrinsics);
-                if tracker.wants_ba() {
-                    take_ba(&mut tracker, &mut ba_outstanding);
+                if tracker.wants_ba() && !ba_outstanding {
                     if let Some(job) = tracker.take_ba_job() {
                         ba_outstanding = ba_tx.send(job).is_ok();
                     }
@@ -149,7 +160,7 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                 }
             }
             // The input ended: let local BA and loop closing finish what they have.
-            take_ba(&mut tracker, &mut ba_outstanding);
+            take_ba(&mut tracker, &mut ba_outstanding, true);
             drop(ba_tx);
             for job in tracker.take_loop_jobs() {
                 let _ = job_tx.send(job);

@@ -30,14 +30,18 @@ pub struct TrackerConfig {
     /// Window half-size for matching by projection with the motion model, pixels.
     pub search_radius_px: f64,
     /// Local bundle adjustment after each keyframe (on its own thread). Off
-    /// by default: measured on fr1/rpy and 7-Scenes it made ATE worse
-    /// (README, localization table).
+    /// by default: it halves ATE on the simulated sequences but is still
+    /// slightly worse on fr1/rpy and 7-Scenes (README, localization).
     pub local_ba: bool,
     /// Track against the local map first (motion model, matching by
     /// projection), PnP against the reference keyframe as the fallback
     /// (ORB-SLAM's order). Off: the other way round, for comparison.
     pub local_map_first: bool,
     pub max_depth_m: f64,
+    /// Refine the local map's PnP pose by motion-only BA (stereo terms from
+    /// the frame's depth, level weights, Huber, outlier rounds: ORB-SLAM's
+    /// `PoseOptimization`); off: OpenCV's PnP refinement on its inliers.
+    pub motion_only_ba: bool,
     pub loop_closure: bool,
     /// Also refine PnP poses by ICP on the depth images. Off by default:
     /// on fr1/rpy's fast rotations (up to 4 deg per frame, motion-blurred
@@ -69,6 +73,7 @@ impl Default for TrackerConfig {
             local_ba: false,
             local_map_first: true,
             max_depth_m: 6.0,
+            motion_only_ba: true,
             loop_closure: true,
             icp_refine: false,
         }

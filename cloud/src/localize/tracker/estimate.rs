@@ -6,6 +6,7 @@
 use nalgebra::{Isometry3, Point2, Point3};
 
 use super::guided_match::{match_by_projection, FrameKeypoints};
+use super::pose_refine::{refine_pose, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole};
 use crate::localize::features::{pnp_ransac, Features, Matcher};
@@ -50,10 +51,23 @@ impl Tracker {
                 return Some(t);
             }
         }
+        // A pose found another way is then refined in the local map from
+        // there (ORB-SLAM tracks the local map after every first estimate):
+        // the frame's matches to map points are what a keyframe made from it
+        // shares with the others, without which local BA cannot place it.
+        let in_local_map = |world: Isometry3<f64>, inliers: usize, state: TrackState| match self
+            .track_local_map(camera, data, world, radius)
+        {
+            Some(l) => {
+                let n = l.matches.len();
+                (l, n, state)
+            }
+            None => (pose_only(world), inliers, state),
+        };
         let reference = &self.keyframes[self.reference];
         if let Some((relative, inliers)) = self.pnp_pose(camera, reference, data) {
             let world = reference.pose * relative;
-            return Some((pose_only(world), inliers, TrackState::Tracked));
+            return Some(in_local_map(world, inliers, TrackState::Tracked));
         }
         if !self.cfg.local_map_first {
             if let Some(t) = by_local_map() {
@@ -66,7 +80,7 @@ impl Tracker {
         }
         if let Some((relative, inliers)) = self.depth_only(camera, reference, data) {
             let world = reference.pose * relative;
-            return Some((pose_only(world), inliers, TrackState::TrackedDepthOnly));
+            return Some(in_local_map(world, inliers, TrackState::TrackedDepthOnly));
         }
         self.relocalized(camera, data)
     }
@@ -136,9 +150,36 @@ impl Tracker {
             .map(|&(_, k)| data.features.keypoints[k])
             .collect();
         let ransac = pnp_ransac(camera, &object, &image).ok()??;
-        let matches: Vec<(usize, usize)> =
-            ransac.inlier_indices.iter().map(|&i| found[i]).collect();
-        let world = ransac.cur_from_ref.inverse();
+        let (world, matches) = if self.cfg.motion_only_ba {
+            let observations: Vec<PoseObservation> = found
+                .iter()
+                .map(|&(id, k)| PoseObservation {
+                    point: self.map.points[id].position,
+                    u: data.undistorted[k].x,
+                    v: data.undistorted[k].y,
+                    right: data.points[k].map(|p| cam.right(data.undistorted[k].x, p.z)),
+                    level: data.features.levels[k],
+                })
+                .collect();
+            let (camera_from_world, inlier) = refine_pose(
+                &cam,
+                ransac.cur_from_ref,
+                &observations,
+                vec![true; found.len()],
+                self.cfg.min_inliers,
+            )?;
+            let matches = found
+                .iter()
+                .zip(&inlier)
+                .filter(|(_, &i)| i)
+                .map(|(m, _)| *m)
+                .collect();
+            (camera_from_world.inverse(), matches)
+        } else {
+            let matches: Vec<(usize, usize)> =
+                ransac.inlier_indices.iter().map(|&i| found[i]).collect();
+            (ransac.cur_from_ref.inverse(), matches)
+        };
         let jump = predicted.inverse() * world;
         let plausible = jump.translation.vector.norm() < MOTION_MODEL_JUMP.0
             && jump.rotation.angle().to_degrees() < MOTION_MODEL_JUMP.1;

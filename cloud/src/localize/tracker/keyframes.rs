@@ -152,6 +152,7 @@ impl Tracker {
                 .collect(),
             observations,
             newest: n - 1,
+            loops: self.loops,
         })
     }
 
@@ -162,6 +163,13 @@ impl Tracker {
         let Some(old_newest) = self.keyframes.get(result.newest).map(|k| k.pose) else {
             return;
         };
+        if result.loops != self.loops {
+            tracing::debug!(
+                newest = result.newest,
+                "local BA result dropped: a loop closed since its window was taken"
+            );
+            return;
+        }
         // A window BA refines; one that moves a keyframe far has diverged.
         let diverged = result.keyframes.iter().any(|(kf, pose)| {
             self.keyframes.get(*kf).is_none_or(|k| {
@@ -210,7 +218,10 @@ impl Tracker {
             }
         }
         if self.cfg.loop_closure {
-            self.loop_jobs.push(LoopInput::Refined(result.keyframes));
+            self.loop_jobs.push(LoopInput::Refined {
+                poses: result.keyframes,
+                loops: result.loops,
+            });
         }
     }
 

@@ -5,7 +5,7 @@
 //! on its own thread from a [`BaJob`] snapshot; the tracker takes the
 //! [`BaResult`] at its next frame.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use apex_solver::core::loss_functions::HuberLoss;
 use apex_solver::core::problem::Problem;
@@ -47,6 +47,9 @@ pub struct BaJob {
     pub observations: Vec<BaObservation>,
     /// The newest keyframe of the job: keyframes made after it move with it.
     pub newest: usize,
+    /// Loop closures the tracker had taken when the job was made: a result
+    /// computed before a correction would undo it.
+    pub loops: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -57,6 +60,7 @@ pub struct BaResult {
     /// `(keyframe, keypoint, point)` observations the solve found to be outliers.
     pub outliers: Vec<(usize, usize, usize)>,
     pub newest: usize,
+    pub loops: usize,
 }
 
 /// apex-solver's SE3 parameters of a keyframe: camera from world (its
@@ -69,107 +73,169 @@ fn world_from_camera(s: &[f64]) -> Option<Isometry3<f64>> {
     graph::from_params(s).map(|camera_from_world| camera_from_world.inverse())
 }
 
+/// A keyframe sharing fewer observations than this with the other keyframes
+/// of the job has nothing to be adjusted against (its own points follow it
+/// wherever it goes): it is held fixed.
+const MIN_SHARED_OBSERVATIONS: usize = 30;
+/// ORB-SLAM's schedule: a few iterations with the robust kernel, then the
+/// outliers out and more iterations without them.
+const ITERATIONS: [usize; 2] = [5, 10];
+
+type Poses = HashMap<usize, Isometry3<f64>>;
+type Points = HashMap<usize, Point3<f64>>;
+
 /// Solves the job; `None` when the solver fails (the tracker's poses then stay).
 pub fn solve(job: &BaJob) -> Option<BaResult> {
     let cam = &job.camera;
     let calibration =
         StereoCalibration::new(cam.fx, cam.fy, cam.cx, cam.cy, cam.bf / cam.fx).ok()?;
-    let mut problem = Problem::new(JacobianMode::Sparse);
-    let mut pose_keys = HashMap::new();
-    // A keyframe or point without observations would leave a zero block in
-    // the normal equations (LM's damping scales the diagonal, so it stays zero).
-    let observed_kf: std::collections::HashSet<usize> =
-        job.observations.iter().map(|o| o.keyframe).collect();
-    let observed_pt: std::collections::HashSet<usize> =
-        job.observations.iter().map(|o| o.point).collect();
-    for (id, pose, fixed) in job.keyframes.iter().filter(|k| observed_kf.contains(&k.0)) {
-        let key = problem.add_variable(ManifoldType::SE3, pose_params(pose));
-        if *fixed {
-            for i in 0..6 {
-                problem.try_fix_variable(key, i).ok()?;
-            }
-        }
-        pose_keys.insert(*id, key);
+    let mut poses: Poses = job.keyframes.iter().map(|(id, p, _)| (*id, *p)).collect();
+    let mut points: Points = job.points.iter().copied().collect();
+    let observations: Vec<BaObservation> = job
+        .observations
+        .iter()
+        .filter(|o| poses.contains_key(&o.keyframe) && points.contains_key(&o.point))
+        .copied()
+        .collect();
+    let mut views: HashMap<usize, usize> = HashMap::new();
+    for o in &observations {
+        *views.entry(o.point).or_default() += 1;
     }
-    let mut point_keys = HashMap::new();
-    for (id, p) in job.points.iter().filter(|p| observed_pt.contains(&p.0)) {
-        let key = problem.add_variable(ManifoldType::RN, DVector::from_vec(vec![p.x, p.y, p.z]));
-        point_keys.insert(*id, key);
+    let mut shared: HashMap<usize, usize> = HashMap::new();
+    for o in observations.iter().filter(|o| views[&o.point] > 1) {
+        *shared.entry(o.keyframe).or_default() += 1;
     }
-    let mut used = Vec::new();
-    for o in &job.observations {
-        let (Some(&pk), Some(&lk)) = (pose_keys.get(&o.keyframe), point_keys.get(&o.point)) else {
-            continue;
-        };
-        let sigma = 1.2f64.powi(i32::from(o.level.min(16)));
-        // The factor's residual is (u_l, u_r, v).
-        let m = Vector3::new(o.measurement.x, o.measurement.z, o.measurement.y);
-        let factor = StereoFactor::new(m / sigma, scaled(&calibration, sigma));
-        let loss = HuberLoss::new(CHI2_STEREO.sqrt()).ok()?;
-        problem
-            .try_add_residual_block(&[pk, lk], Box::new(factor), Some(Box::new(loss)))
-            .ok()?;
-        used.push(*o);
-    }
-    if used.is_empty() {
-        return None;
-    }
-    let config = LevenbergMarquardtConfig::new().with_max_iterations(10);
-    let result = LevenbergMarquardt::with_config(config)
-        .optimize(&mut problem)
-        .ok()?;
-    let mut keyframes = Vec::new();
-    let mut poses = HashMap::new();
-    for (id, _, fixed) in job
+    let fixed: HashSet<usize> = job
         .keyframes
         .iter()
-        .filter(|k| pose_keys.contains_key(&k.0))
-    {
-        let var = result.parameters.get(*pose_keys.get(id)?)?;
-        let pose = world_from_camera(var.as_param_slice())?;
-        poses.insert(*id, pose);
-        if !fixed {
-            keyframes.push((*id, pose));
-        }
-    }
-    let mut points = Vec::new();
-    let mut positions = HashMap::new();
-    for (id, _) in job.points.iter().filter(|p| point_keys.contains_key(&p.0)) {
-        let s = result
-            .parameters
-            .get(*point_keys.get(id)?)?
-            .as_param_slice();
-        let p = Point3::new(*s.first()?, *s.get(1)?, *s.get(2)?);
-        if !p.coords.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        positions.insert(*id, p);
-        points.push((*id, p));
-    }
-    let outliers = used
-        .iter()
-        .filter(|o| {
-            let (Some(pose), Some(p)) = (poses.get(&o.keyframe), positions.get(&o.point)) else {
-                return true;
-            };
-            let q = pose.inverse() * p;
-            if q.z <= 1e-3 {
-                return true;
-            }
-            let u = cam.fx * q.x / q.z + cam.cx;
-            let v = cam.fy * q.y / q.z + cam.cy;
-            let ur = cam.right(u, q.z);
-            let e = Vector3::new(u, v, ur) - o.measurement;
-            e.norm_squared() / 1.2f64.powi(2 * i32::from(o.level.min(16))) > CHI2_STEREO
+        .filter(|(id, _, fixed)| {
+            *fixed || shared.get(id).copied().unwrap_or(0) < MIN_SHARED_OBSERVATIONS
         })
+        .map(|k| k.0)
+        .collect();
+    if job.keyframes.iter().all(|k| fixed.contains(&k.0)) {
+        return None;
+    }
+    let mut active = observations.clone();
+    for (round, iterations) in ITERATIONS.into_iter().enumerate() {
+        optimize(
+            &calibration,
+            &mut poses,
+            &mut points,
+            &fixed,
+            &active,
+            iterations,
+        )?;
+        if round == 0 {
+            active.retain(|o| !is_outlier(cam, &poses, &points, o));
+        }
+    }
+    let keyframes = job
+        .keyframes
+        .iter()
+        .filter(|k| !fixed.contains(&k.0))
+        .filter_map(|k| Some((k.0, *poses.get(&k.0)?)))
+        .collect();
+    let outliers = observations
+        .iter()
+        .filter(|o| is_outlier(cam, &poses, &points, o))
         .map(|o| (o.keyframe, o.keypoint, o.point))
         .collect();
     Some(BaResult {
         keyframes,
-        points,
+        points: job
+            .points
+            .iter()
+            .filter_map(|(id, _)| Some((*id, *points.get(id)?)))
+            .collect(),
         outliers,
         newest: job.newest,
+        loops: job.loops,
     })
+}
+
+/// Whether the observation's whitened error is beyond the stereo χ² bound.
+fn is_outlier(cam: &Pinhole, poses: &Poses, points: &Points, o: &BaObservation) -> bool {
+    let (Some(pose), Some(p)) = (poses.get(&o.keyframe), points.get(&o.point)) else {
+        return true;
+    };
+    let q = pose.inverse() * p;
+    if q.z <= 1e-3 {
+        return true;
+    }
+    let u = cam.fx * q.x / q.z + cam.cx;
+    let v = cam.fy * q.y / q.z + cam.cy;
+    let e = Vector3::new(u, v, cam.right(u, q.z)) - o.measurement;
+    e.norm_squared() / 1.2f64.powi(2 * i32::from(o.level.min(16))) > CHI2_STEREO
+}
+
+/// One Levenberg-Marquardt solve over the observations, the `fixed`
+/// keyframes held; the poses and points it moved are written back.
+fn optimize(
+    calibration: &StereoCalibration,
+    poses: &mut Poses,
+    points: &mut Points,
+    fixed: &HashSet<usize>,
+    observations: &[BaObservation],
+    iterations: usize,
+) -> Option<()> {
+    let mut problem = Problem::new(JacobianMode::Sparse);
+    // Only what the observations touch: a variable without them would leave
+    // a zero block in the normal equations (LM's damping scales the
+    // diagonal, so it stays zero).
+    let mut pose_keys = HashMap::new();
+    let mut point_keys = HashMap::new();
+    for o in observations {
+        if let std::collections::hash_map::Entry::Vacant(slot) = pose_keys.entry(o.keyframe) {
+            let key = problem.add_variable(ManifoldType::SE3, pose_params(poses.get(&o.keyframe)?));
+            if fixed.contains(&o.keyframe) {
+                for i in 0..6 {
+                    problem.try_fix_variable(key, i).ok()?;
+                }
+            }
+            slot.insert(key);
+        }
+        if let std::collections::hash_map::Entry::Vacant(slot) = point_keys.entry(o.point) {
+            let p = points.get(&o.point)?;
+            slot.insert(
+                problem.add_variable(ManifoldType::RN, DVector::from_vec(vec![p.x, p.y, p.z])),
+            );
+        }
+        let sigma = 1.2f64.powi(i32::from(o.level.min(16)));
+        // The factor's residual is (u_l, u_r, v).
+        let m = Vector3::new(o.measurement.x, o.measurement.z, o.measurement.y);
+        let factor = StereoFactor::new(m / sigma, scaled(calibration, sigma));
+        let loss = HuberLoss::new(CHI2_STEREO.sqrt()).ok()?;
+        problem
+            .try_add_residual_block(
+                &[pose_keys[&o.keyframe], point_keys[&o.point]],
+                Box::new(factor),
+                Some(Box::new(loss)),
+            )
+            .ok()?;
+    }
+    if observations.is_empty() {
+        return Some(());
+    }
+    let config = LevenbergMarquardtConfig::new().with_max_iterations(iterations);
+    let result = LevenbergMarquardt::with_config(config)
+        .optimize(&mut problem)
+        .ok()?;
+    for (id, key) in &pose_keys {
+        if !fixed.contains(id) {
+            let var = result.parameters.get(*key)?;
+            poses.insert(*id, world_from_camera(var.as_param_slice())?);
+        }
+    }
+    for (id, key) in &point_keys {
+        let s = result.parameters.get(*key)?.as_param_slice();
+        let p = Point3::new(*s.first()?, *s.get(1)?, *s.get(2)?);
+        if !p.coords.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        points.insert(*id, p);
+    }
+    Some(())
 }
 
 /// The calibration whose pixels are `sigma` times larger: whitening a
@@ -273,6 +339,7 @@ mod tests {
                 .collect(),
             observations,
             newest: 3,
+            loops: 0,
         };
         let before: f64 = job.keyframes[1..]
             .iter()

@@ -33,7 +33,11 @@ pub struct LoopJob {
 /// What the tracker sends: a new keyframe, or keyframe poses local BA refined.
 pub enum LoopInput {
     Keyframe(Box<LoopJob>),
-    Refined(Vec<(usize, Isometry3<f64>)>),
+    /// With the loops the tracker had taken when local BA's window was made.
+    Refined {
+        poses: Vec<(usize, Isometry3<f64>)>,
+        loops: usize,
+    },
 }
 
 /// Optimized poses of keyframes `0..corrected.len()` after a loop `from → to`.
@@ -53,6 +57,8 @@ pub struct LoopCloser {
     /// A verified loop waiting for a next keyframe to confirm it:
     /// `(keyframe, old keyframe, relative)`.
     pending: Option<(usize, usize, Isometry3<f64>)>,
+    /// Loops closed (results sent).
+    closed: usize,
 }
 
 /// A confirming loop is from one of the next keyframes, to an old keyframe
@@ -69,14 +75,19 @@ impl LoopCloser {
             poses: Vec::new(),
             edges: Vec::new(),
             pending: None,
+            closed: 0,
         })
     }
 
     pub fn process(&mut self, input: LoopInput) -> Option<LoopResult> {
         match input {
             LoopInput::Keyframe(job) => self.keyframe(*job),
-            LoopInput::Refined(poses) => {
-                self.refine(&poses);
+            // A loop this stage closed after local BA's window was taken
+            // (the tracker may not have taken it yet) moved those keyframes.
+            LoopInput::Refined { poses, loops } => {
+                if loops == self.closed {
+                    self.refine(&poses);
+                }
                 None
             }
         }
@@ -150,6 +161,7 @@ impl LoopCloser {
         if let Some(optimized) = graph::optimize(&self.poses, &self.edges) {
             self.poses = optimized;
         }
+        self.closed += 1;
         Some(LoopResult {
             corrected: self.poses.clone(),
             from,
@@ -281,6 +293,28 @@ mod tests {
         // Or turned by 40 degrees.
         let turned = current * Isometry3::new(Vector3::zeros(), Vector3::new(0.0, 0.7, 0.0));
         assert!(!c.plausible(0, 5, &turned));
+    }
+
+    #[test]
+    fn refined_poses_from_before_a_loop_closure_are_dropped() {
+        let mut c = closer_on_a_line();
+        c.closed = 1;
+        let before = c.poses[1];
+        let stale = LoopInput::Refined {
+            poses: vec![(1, Isometry3::translation(0.3, 0.0, 0.0))],
+            loops: 0,
+        };
+        assert!(c.process(stale).is_none());
+        assert_eq!(
+            c.poses[1], before,
+            "a window taken before the loop would undo it"
+        );
+        let current = LoopInput::Refined {
+            poses: vec![(1, Isometry3::translation(0.06, 0.0, 0.0))],
+            loops: 1,
+        };
+        c.process(current);
+        assert_eq!(c.poses[1], Isometry3::translation(0.06, 0.0, 0.0));
     }
 
     #[test]

@@ -35,6 +35,7 @@ mod keyframes;
 pub mod local_ba;
 mod loop_closer;
 pub mod map_points;
+mod pose_refine;
 mod relocalize;
 
 pub use config::TrackerConfig;
