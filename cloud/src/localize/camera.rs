@@ -170,6 +170,18 @@ impl Pinhole {
     pub fn right(&self, u: f64, depth: f64) -> f64 {
         u - self.bf / depth
     }
+
+    /// A 640x480 camera for the tracker's tests.
+    #[cfg(test)]
+    pub fn test_vga() -> Self {
+        Self {
+            fx: 520.0,
+            fy: 520.0,
+            cx: 320.0,
+            cy: 240.0,
+            bf: 520.0 * VIRTUAL_BASELINE_M,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -253,17 +253,6 @@ fn scaled(c: &StereoCalibration, sigma: f64) -> StereoCalibration {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::localize::camera::VIRTUAL_BASELINE_M;
-
-    fn camera() -> Pinhole {
-        Pinhole {
-            fx: 520.0,
-            fy: 520.0,
-            cx: 320.0,
-            cy: 240.0,
-            bf: 520.0 * VIRTUAL_BASELINE_M,
-        }
-    }
 
     fn measure(
         cam: &Pinhole,
@@ -278,7 +267,7 @@ mod tests {
 
     #[test]
     fn recovers_perturbed_keyframes_and_points() {
-        let cam = camera();
+        let cam = Pinhole::test_vga();
         // Four keyframes turning and moving along a wall of points 2-3 m away.
         let truth: Vec<Isometry3<f64>> = (0..4)
             .map(|i| {

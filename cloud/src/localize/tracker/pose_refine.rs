@@ -166,17 +166,6 @@ fn exp(step: &Vector6<f64>) -> Isometry3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::localize::camera::VIRTUAL_BASELINE_M;
-
-    fn camera() -> Pinhole {
-        Pinhole {
-            fx: 520.0,
-            fy: 520.0,
-            cx: 320.0,
-            cy: 240.0,
-            bf: 520.0 * VIRTUAL_BASELINE_M,
-        }
-    }
 
     fn observations(cam: &Pinhole, truth: &Isometry3<f64>) -> Vec<PoseObservation> {
         (0..200)
@@ -203,7 +192,7 @@ mod tests {
 
     #[test]
     fn recovers_a_perturbed_pose_and_rejects_wrong_matches() {
-        let cam = camera();
+        let cam = Pinhole::test_vga();
         let truth = Isometry3::new(
             Vector3::new(0.1, -0.05, 0.2),
             Vector3::new(0.05, 0.3, -0.02),
@@ -230,7 +219,7 @@ mod tests {
 
     #[test]
     fn too_few_inliers_is_no_pose() {
-        let cam = camera();
+        let cam = Pinhole::test_vga();
         let truth = Isometry3::identity();
         let obs: Vec<PoseObservation> = observations(&cam, &truth).into_iter().take(10).collect();
         assert!(refine_pose(&cam, truth, &obs, vec![true; obs.len()], 25).is_none());
