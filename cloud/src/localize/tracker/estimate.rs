@@ -8,13 +8,16 @@ use nalgebra::{Isometry3, Point2, Point3};
 use super::guided_match::{match_by_projection, FrameKeypoints};
 use super::pose_refine::{refine_pose, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
-use crate::localize::camera::{Camera, Pinhole};
+use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
 use crate::localize::features::{pnp_ransac, Features, Matcher};
 use crate::localize::icp;
 
 /// How far the pose found in the local map may be from the motion model's
 /// prediction `(m, deg)`: beyond it, a wrong basin RANSAC happened to support.
 const MOTION_MODEL_JUMP: (f64, f64) = (0.10, 10.0);
+/// Farther keypoints count as mono in motion-only BA: their depth is too noisy
+/// for a stereo term (ORB-SLAM's `ThDepth`, 40 virtual baselines, 3.2 m).
+const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
 
 impl Tracker {
     /// The frame's pose, its map-point matches, inliers and how it was found.
@@ -157,7 +160,9 @@ impl Tracker {
                     point: self.map.points[id].position,
                     u: data.undistorted[k].x,
                     v: data.undistorted[k].y,
-                    right: data.points[k].map(|p| cam.right(data.undistorted[k].x, p.z)),
+                    right: data.points[k]
+                        .filter(|p| p.z < STEREO_MAX_DEPTH_M)
+                        .map(|p| cam.right(data.undistorted[k].x, p.z)),
                     level: data.features.levels[k],
                 })
                 .collect();
