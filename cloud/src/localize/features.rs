@@ -61,6 +61,14 @@ impl Features {
     }
 }
 
+/// Scale between ORB pyramid levels (ORB-SLAM's 1.2).
+pub const PYRAMID_SCALE: f64 = 1.2;
+
+/// A keypoint's position uncertainty in pixels: its pyramid level's scale.
+pub fn level_sigma(level: u8) -> f64 {
+    PYRAMID_SCALE.powi(i32::from(level.min(16)))
+}
+
 pub struct OrbExtractor {
     orb: core::Ptr<ORB>,
 }
@@ -70,7 +78,7 @@ impl OrbExtractor {
         // ORB-SLAM's settings: 8 levels at 1.2, FAST threshold 20.
         let orb = ORB::create(
             n_features,
-            1.2,
+            PYRAMID_SCALE as f32,
             8,
             31,
             0,

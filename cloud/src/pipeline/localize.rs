@@ -5,7 +5,7 @@
 //! Local BA (ORB-SLAM's local mapping) and loop closing run on threads of
 //! their own beside it.
 
-use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
 use std::thread::JoinHandle;
 
 use semlink_proto::Intrinsics;
@@ -106,17 +106,19 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> 
                     return;
                 }
                 let result = if wait {
-                    ba_done.recv().ok()
+                    ba_done.recv().map_err(|_| TryRecvError::Disconnected)
                 } else {
-                    ba_done.try_recv().ok()
+                    ba_done.try_recv()
                 };
-                if let Some(result) = result {
-                    *outstanding = false;
-                    if let Some(result) = result {
-                        tracker.apply_ba(result);
+                match result {
+                    Ok(result) => {
+                        *outstanding = false;
+                        if let Some(result) = result {
+                            tracker.apply_ba(result);
+                        }
                     }
-                } else if wait {
-                    *outstanding = false;
+                    Err(TryRecvError::Empty) => {}
+                    Err(TryRecvError::Disconnected) => *outstanding = false,
                 }
             };
             for LocalizerInput {

@@ -170,7 +170,6 @@ impl Tracker {
                 &cam,
                 ransac.cur_from_ref,
                 &observations,
-                vec![true; found.len()],
                 self.cfg.min_inliers,
             )?;
             let matches = found

@@ -16,6 +16,7 @@ use apex_solver::JacobianMode;
 use nalgebra::{DVector, Isometry3, Point3, Vector3};
 
 use crate::localize::camera::Pinhole;
+use crate::localize::features::level_sigma;
 use crate::localize::graph;
 
 /// Keyframes optimized per job (ORB-SLAM optimizes the covisible ones; the
@@ -143,9 +144,11 @@ pub fn solve(job: &BaJob) -> Option<BaResult> {
         .collect();
     Some(BaResult {
         keyframes,
+        // The points the solve saw; the others stay where they are.
         points: job
             .points
             .iter()
+            .filter(|(id, _)| views.contains_key(id))
             .filter_map(|(id, _)| Some((*id, *points.get(id)?)))
             .collect(),
         outliers,
@@ -166,7 +169,7 @@ fn is_outlier(cam: &Pinhole, poses: &Poses, points: &Points, o: &BaObservation) 
     let u = cam.fx * q.x / q.z + cam.cx;
     let v = cam.fy * q.y / q.z + cam.cy;
     let e = Vector3::new(u, v, cam.right(u, q.z)) - o.measurement;
-    e.norm_squared() / 1.2f64.powi(2 * i32::from(o.level.min(16))) > CHI2_STEREO
+    e.norm_squared() / level_sigma(o.level).powi(2) > CHI2_STEREO
 }
 
 /// One Levenberg-Marquardt solve over the observations, the `fixed`
@@ -201,7 +204,7 @@ fn optimize(
                 problem.add_variable(ManifoldType::RN, DVector::from_vec(vec![p.x, p.y, p.z])),
             );
         }
-        let sigma = 1.2f64.powi(i32::from(o.level.min(16)));
+        let sigma = level_sigma(o.level);
         // The factor's residual is (u_l, u_r, v).
         let m = Vector3::new(o.measurement.x, o.measurement.z, o.measurement.y);
         let factor = StereoFactor::new(m / sigma, scaled(calibration, sigma));

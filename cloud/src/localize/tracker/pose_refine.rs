@@ -3,8 +3,8 @@
 //! measurement `(u, v, u_r)` where the frame's keypoint has depth (so depth
 //! constrains the pose too, as in ICP) and `(u, v)` where it has none, weighted
 //! by the keypoint's pyramid level, with a Huber kernel and rounds of outlier
-//! rejection. PnP RANSAC gives the starting pose and the first inliers; its own
-//! refinement uses only the 2D reprojection of its inliers, unweighted.
+//! rejection. PnP RANSAC gives the starting pose; its own refinement uses only
+//! the 2D reprojection of its inliers, unweighted.
 //!
 //! Written by hand: a 6x6 Gauss-Newton per frame; a factor-graph solver's set-up
 //! (one variable per fixed map point) costs more than this solve.
@@ -14,6 +14,7 @@ use nalgebra::{
 };
 
 use crate::localize::camera::Pinhole;
+use crate::localize::features::level_sigma;
 
 /// χ² at 95 % for 3 (stereo) and 2 (mono) degrees of freedom, ORB-SLAM's thresholds.
 const CHI2_STEREO: f64 = 7.815;
@@ -21,8 +22,6 @@ const CHI2_MONO: f64 = 5.991;
 /// ORB-SLAM's rounds: the outliers of one round sit out the next.
 const ROUNDS: usize = 4;
 const ITERATIONS: usize = 10;
-/// Pyramid scale between levels (the ORB extractor's).
-const LEVEL_SCALE: f64 = 1.2;
 
 /// One match: the map point in world coordinates and what the frame measured.
 #[derive(Debug, Clone, Copy)]
@@ -36,18 +35,17 @@ pub struct PoseObservation {
     pub level: u8,
 }
 
-/// The refined camera-from-world pose and which observations are inliers,
-/// starting from `inlier` (RANSAC's; the rounds re-classify every
-/// observation); `None` when too few inliers remain or the solve breaks down.
+/// The refined camera-from-world pose and which observations are inliers
+/// (every observation starts as one; each round re-classifies them all);
+/// `None` when too few inliers remain or the solve breaks down.
 pub fn refine_pose(
     cam: &Pinhole,
     camera_from_world: Isometry3<f64>,
     observations: &[PoseObservation],
-    mut inlier: Vec<bool>,
     min_inliers: usize,
 ) -> Option<(Isometry3<f64>, Vec<bool>)> {
     let mut pose = camera_from_world;
-    inlier.resize(observations.len(), false);
+    let mut inlier = vec![true; observations.len()];
     for round in 0..ROUNDS {
         // The last round without the kernel, on inliers only (as ORB-SLAM).
         let robust = round + 1 < ROUNDS;
@@ -59,7 +57,7 @@ pub fn refine_pose(
                 let Some((r, j)) = residual(cam, &pose, o) else {
                     continue;
                 };
-                let info = 1.0 / LEVEL_SCALE.powi(2 * i32::from(o.level.min(16)));
+                let info = level_sigma(o.level).powi(-2);
                 let chi2 = r.norm_squared() * info;
                 let w = if robust {
                     huber_weight(chi2, threshold(o))
@@ -84,7 +82,7 @@ pub fn refine_pose(
         }
         for (o, slot) in observations.iter().zip(inlier.iter_mut()) {
             *slot = residual(cam, &pose, o).is_some_and(|(r, _)| {
-                r.norm_squared() / LEVEL_SCALE.powi(2 * i32::from(o.level.min(16))) <= threshold(o)
+                r.norm_squared() / level_sigma(o.level).powi(2) <= threshold(o)
             });
         }
     }
@@ -207,8 +205,7 @@ mod tests {
             Vector3::new(0.03, 0.02, -0.04),
             Vector3::new(0.02, -0.03, 0.01),
         ) * truth;
-        let (pose, inlier) =
-            refine_pose(&cam, start, &obs, vec![true; obs.len()], 25).expect("refines");
+        let (pose, inlier) = refine_pose(&cam, start, &obs, 25).expect("refines");
         let err = pose * truth.inverse();
         assert!(err.translation.vector.norm() < 1e-6, "{err:?}");
         assert!(err.rotation.angle() < 1e-6);
@@ -222,6 +219,6 @@ mod tests {
         let cam = Pinhole::test_vga();
         let truth = Isometry3::identity();
         let obs: Vec<PoseObservation> = observations(&cam, &truth).into_iter().take(10).collect();
-        assert!(refine_pose(&cam, truth, &obs, vec![true; obs.len()], 25).is_none());
+        assert!(refine_pose(&cam, truth, &obs, 25).is_none());
     }
 }
