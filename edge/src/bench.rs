@@ -1,7 +1,10 @@
 //! `semlink-edge bench`: bytes and milliseconds per frame of every colour and
-//! depth codec on a dump, median over frames, every depth round trip checked.
+//! depth codec on a dump, median over frames, every depth round trip checked;
+//! with `--model`, the learned encoder as the agent runs it (tract, one thread,
+//! entropy-coded grid), which decodes only in the cloud.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use indicatif::ProgressBar;
@@ -13,6 +16,7 @@ use semlink_rgbd::quality::psnr_db;
 use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::RgbdError;
 
+use crate::quantize::LearnedColorCodec;
 use crate::EdgeResult;
 
 pub const JPEG_QUALITIES: [u8; 7] = [10, 25, 50, 75, 85, 90, 95];
@@ -26,6 +30,14 @@ pub struct ColorRow {
     pub encode_ms: f64,
     pub decode_ms: f64,
     pub psnr_db: f64,
+}
+
+/// The edge half of a learned codec: it has no decoder here, so no PSNR.
+#[derive(Debug, Serialize)]
+pub struct LearnedRow {
+    pub bytes_per_frame: f64,
+    pub encode_ms: f64,
+    pub encode_ms_p95: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -45,7 +57,21 @@ pub struct BenchReport {
     pub width: u32,
     pub height: u32,
     pub color: BTreeMap<String, ColorRow>,
+    /// Learned encoders by model id (`--model`), at `snr_db`.
+    pub learned: BTreeMap<String, LearnedRow>,
+    pub snr_db: f32,
     pub depth: BTreeMap<String, DepthRow>,
+}
+
+/// What `semlink-edge bench` measures besides the built-in codecs.
+#[derive(Debug, Clone, Default)]
+pub struct BenchOptions {
+    pub max_frames: Option<usize>,
+    /// Learned models' `manifest.json` files.
+    pub models: Vec<PathBuf>,
+    /// The channel SNR the learned encoders encode for.
+    pub snr_db: f32,
+    pub progress: bool,
 }
 
 #[derive(Default)]
@@ -99,8 +125,18 @@ impl DepthMethod {
     }
 }
 
-pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeResult<BenchReport> {
-    let n = max_frames.unwrap_or(usize::MAX).min(dump.len());
+pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
+    let n = opts.max_frames.unwrap_or(usize::MAX).min(dump.len());
+    let models = opts
+        .models
+        .iter()
+        .map(|m| crate::model::from_manifest(m))
+        .collect::<EdgeResult<Vec<_>>>()?;
+    // Planned for the dump's frame size, known at its first frame.
+    let mut learned: Vec<(String, Option<LearnedColorCodec>, Samples)> = models
+        .iter()
+        .map(|m| (m.manifest.model_id.clone(), None, Samples::default()))
+        .collect();
     let mut colour_codecs: Vec<Box<dyn ColorCodec>> = Vec::new();
     for &q in &JPEG_QUALITIES {
         colour_codecs.push(Box::new(JpegCodec::new(q)?));
@@ -127,7 +163,7 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
             ..Samples::default()
         })
         .collect();
-    let bar = if progress {
+    let bar = if opts.progress {
         ProgressBar::new(n as u64)
     } else {
         ProgressBar::hidden()
@@ -150,6 +186,16 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
             s.encode_ms.push(ms(t1 - t0));
             s.decode_ms.push(ms(t2 - t1));
             s.psnr.push(psnr_db(&frame.rgb, &back).unwrap_or(0.0));
+        }
+        for ((_, codec, s), model) in learned.iter_mut().zip(&models) {
+            let codec = match codec {
+                Some(c) => c,
+                slot => slot.insert(LearnedColorCodec::new(model, width, height, opts.snr_db)?),
+            };
+            let t0 = Instant::now();
+            let payload = codec.encode(&frame.rgb)?;
+            s.encode_ms.push(ms(t0.elapsed()));
+            s.bytes.push(payload.data.len() as f64);
         }
         for (method, s) in depth_methods.iter().zip(&mut depth) {
             let (bytes, enc, dec, exact) = method.round_trip(&frame.depth)?;
@@ -182,6 +228,19 @@ pub fn run(dump: &TumDump, max_frames: Option<usize>, progress: bool) -> EdgeRes
                 (c.name(), row)
             })
             .collect(),
+        learned: learned
+            .into_iter()
+            .filter(|(_, _, s)| !s.bytes.is_empty())
+            .map(|(id, _, mut s)| {
+                let row = LearnedRow {
+                    bytes_per_frame: median(&mut s.bytes),
+                    encode_ms: median(&mut s.encode_ms),
+                    encode_ms_p95: quantile(&mut s.encode_ms, 0.95),
+                };
+                (id, row)
+            })
+            .collect(),
+        snr_db: opts.snr_db,
         depth: depth_methods
             .iter()
             .zip(depth)
@@ -213,6 +272,18 @@ impl BenchReport {
                 r.bytes_per_frame, r.encode_ms, r.decode_ms, r.psnr_db
             ));
         }
+        if !self.learned.is_empty() {
+            s.push_str(&format!(
+                "\nlearned encoder (tract, 1 thread, {} dB)  bytes/frame  encode ms  p95 ms\n",
+                self.snr_db
+            ));
+            for (id, r) in &self.learned {
+                s.push_str(&format!(
+                    "{id:<40} {:>11.0} {:>10.2} {:>7.2}\n",
+                    r.bytes_per_frame, r.encode_ms, r.encode_ms_p95
+                ));
+            }
+        }
         s.push_str(
             "\ndepth codec      bytes/frame  encode ms  decode ms  ×raw    ×png   lossless\n",
         );
@@ -233,6 +304,16 @@ impl BenchReport {
 
 fn ms(d: std::time::Duration) -> f64 {
     d.as_secs_f64() * 1e3
+}
+
+/// The `q` quantile (nearest rank) of `v`, sorted in place.
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
 }
 
 fn median(v: &mut [f64]) -> f64 {

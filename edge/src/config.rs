@@ -79,6 +79,9 @@ pub struct EncodeConfig {
     pub snr_db: f32,
 }
 
+/// `encode.snr_db`'s default: the channel SNR the learned encoder encodes for.
+pub const DEFAULT_SNR_DB: f32 = 20.0;
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct UplinkSettings {
@@ -156,7 +159,7 @@ impl Default for EncodeConfig {
             h264_qp: semlink_rgbd::color::h264::DEFAULT_QP,
             keyframe_interval: semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL,
             depth_codec: "palette-rc".into(),
-            snr_db: 20.0,
+            snr_db: DEFAULT_SNR_DB,
         }
     }
 }

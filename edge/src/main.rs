@@ -69,6 +69,13 @@ enum Command {
         /// Use only the first N associated frames.
         #[arg(long)]
         frames: Option<usize>,
+        /// A learned model's `manifest.json` (repeatable): its encoder is timed as
+        /// the agent runs it.
+        #[arg(long = "model")]
+        models: Vec<PathBuf>,
+        /// The channel SNR (dB) the learned encoders encode for.
+        #[arg(long, default_value_t = semlink_edge::config::DEFAULT_SNR_DB)]
+        snr_db: f32,
         /// Print one JSON object instead of tables.
         #[arg(long)]
         json: bool,
@@ -257,10 +264,22 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
-        Command::Bench { dump, frames, json } => {
+        Command::Bench {
+            dump,
+            frames,
+            models,
+            snr_db,
+            json,
+        } => {
             let dump =
                 TumDump::open(&dump).with_context(|| format!("opening dump {}", dump.display()))?;
-            let report = semlink_edge::bench::run(&dump, frames, !json)?;
+            let opts = semlink_edge::bench::BenchOptions {
+                max_frames: frames,
+                models,
+                snr_db,
+                progress: !json,
+            };
+            let report = semlink_edge::bench::run(&dump, &opts)?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {

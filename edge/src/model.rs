@@ -78,6 +78,26 @@ pub fn obtain(spec: &ModelSpec) -> EdgeResult<LocalModel> {
     }
 }
 
+/// A model directory's `manifest.json` and the encoder file it names, checked
+/// against each other; no pin (benchmarks, tests).
+pub fn from_manifest(manifest_path: &Path) -> EdgeResult<LocalModel> {
+    let manifest = ModelManifest::load(manifest_path)
+        .map_err(|e| model_err(format!("{}: {e}", manifest_path.display())))?;
+    let dir = manifest_path.parent().unwrap_or(Path::new("."));
+    let spec = ModelSpec {
+        id: manifest.model_id.clone(),
+        pin_sha256: String::new(),
+        base_url: String::new(),
+        cache_dir: dir.to_path_buf(),
+        token: String::new(),
+        ca_file: None,
+        client_identity: None,
+        local_manifest: None,
+    };
+    verified(&spec, manifest, dir, "file")
+        .map_err(|why| model_err(format!("{}: {why}", manifest_path.display())))
+}
+
 fn check_pin(spec: &ModelSpec, manifest: &ModelManifest) -> Result<(), String> {
     if manifest.model_id != spec.id {
         return Err(format!(
@@ -310,11 +330,15 @@ mod tests {
         s.local_manifest = Some(dir.path().join("m1/manifest.json"));
         let model = obtain(&s).expect("local model");
         assert_eq!((model.origin, &model.manifest), ("file", &m));
+        let direct = from_manifest(&dir.path().join("m1/manifest.json")).expect("unpinned");
+        assert_eq!(direct.manifest, m);
         s.pin_sha256 = "1".repeat(64);
         assert!(obtain(&s).is_err());
         s.pin_sha256 = String::new();
         std::fs::write(dir.path().join("m1/encoder.onnx"), b"other").expect("write");
         let err = obtain(&s).expect_err("mismatch");
+        assert!(err.to_string().contains("does not match"), "{err}");
+        let err = from_manifest(&dir.path().join("m1/manifest.json")).expect_err("mismatch");
         assert!(err.to_string().contains("does not match"), "{err}");
     }
 

@@ -120,6 +120,51 @@ fn bench_json_has_the_documented_keys() {
     );
 }
 
+#[test]
+fn bench_times_a_learned_encoder_as_the_agent_runs_it() {
+    let model = common::repo_root().join("models/codec/semvq-92e4767e");
+    let manifest = model.join("manifest.json");
+    let out = common::edge(&[
+        "bench",
+        "--dump",
+        common::fixture().to_str().unwrap(),
+        "--frames",
+        "2",
+        "--model",
+        manifest.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let row = &v["learned"]["semvq-92e4767e"];
+    let bytes = row["bytes_per_frame"].as_f64().expect("bytes");
+    // The 16x model's 40x30 grid of 8-bit indices, entropy coded: well under raw.
+    assert!(bytes > 0.0 && bytes < 1200.0, "{row}");
+    let (median, p95) = (row["encode_ms"].as_f64(), row["encode_ms_p95"].as_f64());
+    assert!(median.is_some_and(|m| m > 0.0) && p95 >= median, "{row}");
+
+    // A manifest whose encoder file does not match is refused, naming both.
+    let dir = tempfile::tempdir().expect("tempdir");
+    std::fs::copy(&manifest, dir.path().join("manifest.json")).expect("copy");
+    std::fs::write(dir.path().join("encoder.onnx"), b"not the model").expect("write");
+    let out = common::edge(&[
+        "bench",
+        "--dump",
+        common::fixture().to_str().unwrap(),
+        "--model",
+        dir.path().join("manifest.json").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("does not match"),
+        "{err}"
+    );
+}
+
 /// A cloud that cannot write (here: a plain file where the run's directory goes)
 /// answers RETRY, not REJECTED: the edge keeps the frames, reconnects, and once the
 /// disk is usable again every frame ends up in the cloud's dump.
