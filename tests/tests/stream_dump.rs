@@ -84,20 +84,23 @@ fn tum_fr1_rpy_head_streams_end_to_end() {
     stream_and_verify(&dir, 100);
 }
 
-#[test]
-fn bench_json_has_the_documented_keys() {
-    let out = common::edge(&[
-        "bench",
-        "--dump",
-        common::fixture().to_str().unwrap(),
-        "--json",
-    ]);
+/// `semlink-edge bench --json` on the fixture with `extra` flags: its one object.
+fn bench_json(extra: &[&str]) -> serde_json::Value {
+    let fixture = common::fixture();
+    let mut args = vec!["bench", "--dump", fixture.to_str().unwrap(), "--json"];
+    args.extend_from_slice(extra);
+    let out = common::edge(&args);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn bench_json_has_the_documented_keys() {
+    let v = bench_json(&[]);
     assert_eq!(v["frames"], 5);
     let color = v["color"].as_object().unwrap();
     assert!(color.contains_key("jpeg-q90"), "{v}");
@@ -124,22 +127,7 @@ fn bench_json_has_the_documented_keys() {
 fn bench_times_a_learned_encoder_as_the_agent_runs_it() {
     let model = common::repo_root().join("models/codec/semvq-92e4767e");
     let manifest = model.join("manifest.json");
-    let out = common::edge(&[
-        "bench",
-        "--dump",
-        common::fixture().to_str().unwrap(),
-        "--frames",
-        "2",
-        "--model",
-        manifest.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let v = bench_json(&["--frames", "2", "--model", manifest.to_str().unwrap()]);
     let row = &v["learned"]["semvq-92e4767e"];
     let bytes = row["bytes_per_frame"].as_f64().expect("bytes");
     // The 16x model's 40x30 grid of 8-bit indices, entropy coded: well under raw.
