@@ -16,6 +16,7 @@ use semlink_rgbd::quality::psnr_db;
 use semlink_rgbd::tum::TumDump;
 use semlink_rgbd::RgbdError;
 
+use crate::model::LocalModel;
 use crate::quantize::LearnedColorCodec;
 use crate::EdgeResult;
 
@@ -133,9 +134,9 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
         .map(|m| crate::model::from_manifest(m))
         .collect::<EdgeResult<Vec<_>>>()?;
     // Planned for the dump's frame size, known at its first frame.
-    let mut learned: Vec<(String, Option<LearnedColorCodec>, Samples)> = models
+    let mut learned: Vec<(&LocalModel, Option<LearnedColorCodec>, Samples)> = models
         .iter()
-        .map(|m| (m.manifest.model_id.clone(), None, Samples::default()))
+        .map(|m| (m, None, Samples::default()))
         .collect();
     let mut colour_codecs: Vec<Box<dyn ColorCodec>> = Vec::new();
     for &q in &JPEG_QUALITIES {
@@ -187,7 +188,7 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
             s.decode_ms.push(ms(t2 - t1));
             s.psnr.push(psnr_db(&frame.rgb, &back).unwrap_or(0.0));
         }
-        for ((_, codec, s), model) in learned.iter_mut().zip(&models) {
+        for (model, codec, s) in &mut learned {
             let codec = match codec {
                 Some(c) => c,
                 slot => slot.insert(LearnedColorCodec::new(model, width, height, opts.snr_db)?),
@@ -231,13 +232,13 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
         learned: learned
             .into_iter()
             .filter(|(_, _, s)| !s.bytes.is_empty())
-            .map(|(id, _, mut s)| {
+            .map(|(model, _, mut s)| {
                 let row = LearnedRow {
                     bytes_per_frame: median(&mut s.bytes),
                     encode_ms: median(&mut s.encode_ms),
                     encode_ms_p95: quantile(&mut s.encode_ms, 0.95),
                 };
-                (id, row)
+                (model.manifest.model_id.clone(), row)
             })
             .collect(),
         snr_db: opts.snr_db,

@@ -84,17 +84,7 @@ pub fn from_manifest(manifest_path: &Path) -> EdgeResult<LocalModel> {
     let manifest = ModelManifest::load(manifest_path)
         .map_err(|e| model_err(format!("{}: {e}", manifest_path.display())))?;
     let dir = manifest_path.parent().unwrap_or(Path::new("."));
-    let spec = ModelSpec {
-        id: manifest.model_id.clone(),
-        pin_sha256: String::new(),
-        base_url: String::new(),
-        cache_dir: dir.to_path_buf(),
-        token: String::new(),
-        ca_file: None,
-        client_identity: None,
-        local_manifest: None,
-    };
-    verified(&spec, manifest, dir, "file")
+    with_encoder_file(manifest, dir, "file")
         .map_err(|why| model_err(format!("{}: {why}", manifest_path.display())))
 }
 
@@ -141,6 +131,15 @@ fn verified(
     origin: &'static str,
 ) -> Result<LocalModel, String> {
     check_pin(spec, &manifest)?;
+    with_encoder_file(manifest, dir, origin)
+}
+
+/// The manifest with its encoder file in `dir`, if the file's SHA-256 is the manifest's.
+fn with_encoder_file(
+    manifest: ModelManifest,
+    dir: &Path,
+    origin: &'static str,
+) -> Result<LocalModel, String> {
     let path = dir.join(&manifest.encoder_file);
     let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     if !manifest.matches(&bytes) {
