@@ -81,6 +81,11 @@ enum Command {
         /// skipped by --map-policy.
         #[arg(long, default_value_t = semlink_cloud::segment::pool::default_seg_threads())]
         seg_threads: usize,
+        /// Threads that every run's stages share, per pool (tracking; mapping, below
+        /// tracking's priority): the runs' workers, localization, loop closing and
+        /// mapping are tasks on them (default: one per core).
+        #[arg(long, default_value_t = semlink_cloud::pipeline::stage_pool::default_stage_threads())]
+        stage_threads: usize,
         /// Serve over TLS: the certificate chain (PEM, leaf first); needs --tls-key.
         #[arg(long, requires = "tls_key")]
         tls_cert: Option<PathBuf>,
@@ -93,7 +98,7 @@ enum Command {
         /// Streams open at once; more are refused (RESOURCE_EXHAUSTED).
         #[arg(long, default_value_t = semlink_cloud::limits::DEFAULT_MAX_SESSIONS)]
         max_sessions: usize,
-        /// Runs with a worker at once (each has its own stage threads).
+        /// Runs with a worker at once (their stages share the --stage-threads).
         #[arg(long, default_value_t = semlink_cloud::limits::DEFAULT_MAX_RUNS)]
         max_runs: usize,
         /// Runs of one robot at once.
@@ -268,6 +273,7 @@ fn main() -> Result<()> {
             map_policy,
             map_snapshot_s,
             seg_threads,
+            stage_threads,
             tls_cert,
             tls_key,
             client_ca,
@@ -294,6 +300,14 @@ fn main() -> Result<()> {
             if !(1..=max_seg_threads).contains(&seg_threads) {
                 bail!("--seg-threads must be within 1..={max_seg_threads}");
             }
+            semlink_cloud::pipeline::stage_pool::configure(stage_threads)?;
+            // Started now, not on first use by whichever stage needs it (the map's
+            // ray casting, the solvers), and named: the service's threads are all
+            // there from the start.
+            rayon::ThreadPoolBuilder::new()
+                .thread_name(|i| format!("rayon-{i}"))
+                .build_global()
+                .context("starting the rayon threads")?;
             if !(0.1..=100.0).contains(&max_depth_m) {
                 bail!("--max-depth-m must be within 0.1..100");
             }

@@ -121,8 +121,12 @@ fn cpu_ticks(pid: u32) -> u64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn hundreds_of_hostile_sessions_are_answered_and_leave_the_cloud_idle() {
     let work = tempfile::tempdir().unwrap();
-    let mut cloud = Cloud::start_with(work.path(), &["--max-runs", "4", "--run-idle-s", "1"]);
+    let mut cloud = Cloud::start_with(
+        work.path(),
+        &["--localize", "--max-runs", "4", "--run-idle-s", "1"],
+    );
     let url = cloud.url();
+    let threads_at_start = proc_field(cloud.pid(), "Threads:");
     let mut rng = rand::rngs::StdRng::seed_from_u64(15);
     let sessions: Vec<Vec<Vec<u8>>> = (0..SESSIONS).map(|i| session(i, &mut rng)).collect();
     let started = Instant::now();
@@ -167,7 +171,7 @@ async fn hundreds_of_hostile_sessions_are_answered_and_leave_the_cloud_idle() {
     let threads = proc_field(pid, "Threads:");
     let rss_kb = proc_field(pid, "VmRSS:");
     println!(
-        "idle: {:.1} % of a core, {threads} threads, RSS {} MB",
+        "idle: {:.1} % of a core, {threads} threads ({threads_at_start} at start), RSS {} MB",
         cpu * 100.0,
         rss_kb / 1024
     );
@@ -176,7 +180,13 @@ async fn hundreds_of_hostile_sessions_are_answered_and_leave_the_cloud_idle() {
         "the cloud is busy after the clients left: {:.1} %",
         cpu * 100.0
     );
-    assert!(threads <= 4 * 8 + 16, "{threads} threads");
+    // Runs' stages are tasks on pools started with the service: no thread stays
+    // behind, none was added per run (a little room for the server's own
+    // short-lived blocking threads).
+    assert!(
+        threads <= threads_at_start + 2,
+        "{threads} threads, {threads_at_start} at start"
+    );
     assert!(rss_kb < 1 << 20, "RSS {rss_kb} kB");
     // And it still takes a good stream.
     let token = common::token_file(work.path());

@@ -159,3 +159,56 @@ async fn sessions_beyond_the_limit_are_refused_and_oversized_frames_rejected() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
+
+/// The process's threads by name.
+fn threads_of(pid: u32) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+        .map(|n| n.trim().to_string())
+        .collect();
+    names.sort();
+    names
+}
+
+/// A run's stages are tasks on the pools every run shares (`--stage-threads`): runs
+/// held open add no threads (before, each added four with `--localize`).
+#[test]
+fn open_runs_share_the_stage_threads() {
+    let work = tempfile::tempdir().unwrap();
+    let cloud = Cloud::start_with(
+        work.path(),
+        &[
+            "--localize",
+            "--stage-threads",
+            "2",
+            "--run-idle-s",
+            "600",
+            "--max-runs",
+            "16",
+        ],
+    );
+    let open_run = |robot: &str| {
+        let out = stream_as(&cloud, robot, 1);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(acked(&out), 5);
+    };
+    open_run("robot-0");
+    let with_one = threads_of(cloud.pid());
+    for r in 1..8 {
+        open_run(&format!("robot-{r}"));
+    }
+    let with_eight = threads_of(cloud.pid());
+    let runs = cloud.http_get(&format!("/runs?token={TOKEN}")).unwrap();
+    assert_eq!(runs.matches("\"live\"").count(), 8, "{runs}");
+    println!("threads with one run open: {with_one:?}; with eight: {with_eight:?}");
+    // A little room for the server's own short-lived blocking threads.
+    assert!(
+        with_eight.len() <= with_one.len() + 3,
+        "threads with one run: {with_one:?}; with eight: {with_eight:?}"
+    );
+}

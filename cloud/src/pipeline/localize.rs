@@ -1,16 +1,17 @@
-//! The tracker on its own thread, as ORB-SLAM runs tracking: aligned frames
-//! come in over a bounded channel (the decoder blocks when tracking falls
-//! behind, so no frame is skipped unseen), poses go out over another, and
-//! after a loop closure the moved keyframe poses go out too, for the mapper.
-//! Local BA (ORB-SLAM's local mapping) and loop closing run on threads of
-//! their own beside it.
+//! The tracker as ORB-SLAM runs tracking, a task on the shared tracking pool
+//! ([`super::stage_pool`]): aligned frames come in over a bounded channel (the
+//! decoder waits when tracking falls behind, so no frame is skipped unseen), poses
+//! go out over another, and after a loop closure the moved keyframe poses go out
+//! too, for the mapper. Local BA (ORB-SLAM's local mapping) and loop closing are
+//! tasks of their own beside it, so that neither holds up the next frame.
 
-use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
-use std::thread::JoinHandle;
+use tokio::sync::mpsc::{self, error::TryRecvError, Receiver, Sender, UnboundedReceiver};
+use tokio::task::JoinHandle;
 
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 
+use super::stage_pool;
 use crate::localize::tracker::{
     local_ba, BaJob, BaResult, LoopCloser, LoopInput, LoopResult, LostFrame, TrackOutput, Tracker,
     TrackerConfig,
@@ -42,175 +43,228 @@ pub enum LocalizerEvent {
 }
 
 pub struct Localizer {
-    pub input: SyncSender<LocalizerInput>,
+    pub input: Sender<LocalizerInput>,
     pub events: Receiver<LocalizerEvent>,
-    pub thread: JoinHandle<()>,
+    pub task: JoinHandle<()>,
 }
 
-/// Starts the localization thread; it ends when `input` is dropped.
-pub fn spawn(cfg: TrackerConfig, capacity: usize) -> std::io::Result<Localizer> {
-    let (input, rx) = mpsc::sync_channel::<LocalizerInput>(capacity);
-    let (tx, events) = mpsc::sync_channel::<LocalizerEvent>(capacity);
-    let (job_tx, job_rx) = mpsc::channel::<LoopInput>();
-    let (ba_tx, ba_rx) = mpsc::channel::<BaJob>();
-    let (ba_done_tx, ba_done) = mpsc::channel::<Option<BaResult>>();
-    // Only a tracker with local BA gets its thread (a run's threads count
-    // against the service's limits).
-    if cfg.local_ba {
-        spawn_local_ba(ba_rx, ba_done_tx)?;
-    }
-    let (loop_tx, loop_rx) = mpsc::channel::<LoopResult>();
-    // ORB-SLAM's split: loop closing beside tracking, so that a keyframe's
-    // loop search and graph optimization do not hold up the next frame.
-    let loop_cfg = cfg.clone();
-    std::thread::Builder::new()
-        .name("loop-closing".into())
-        .spawn(move || {
-            let mut closer = match LoopCloser::new(loop_cfg) {
-                Ok(c) => c,
-                Err(e) => {
-                    tracing::error!(error = %e, "cannot start loop closing");
-                    return;
-                }
-            };
-            for job in job_rx {
-                if let Some(result) = closer.process(job) {
-                    if loop_tx.send(result).is_err() {
-                        return;
-                    }
-                }
-            }
-        })?;
-    let thread = std::thread::Builder::new()
-        .name("localization".into())
-        .spawn(move || {
-            let mut tracker = match Tracker::new(cfg) {
-                Ok(t) => t,
-                Err(e) => {
-                    tracing::error!(error = %e, "cannot start the tracker");
-                    return;
-                }
-            };
-            let publish_moved = |tracker: &mut Tracker, result: LoopResult| {
-                tracker.apply_loop(result);
-                tx.send(LocalizerEvent::KeyframesMoved(tracker.keyframe_poses()))
-                    .is_ok()
-            };
-            // One BA job at a time, for the newest keyframe when the last one
-            // is done; its result is taken before the first frame after it
-            // arrives, never waited for (tracking does not block on local BA)
-            // except at the end.
-            let mut ba_outstanding = false;
-            let take_ba = |tracker: &mut Tracker, outstanding: &mut bool, wait: bool| {
-                if !*outstanding {
-                    return;
-                }
-                let result = if wait {
-                    ba_done.recv().map_err(|_| TryRecvError::Disconnected)
-                } else {
-                    ba_done.try_recv()
-                };
-                match result {
-                    Ok(result) => {
-                        *outstanding = false;
-                        if let Some(result) = result {
-                            tracker.apply_ba(result);
-                        }
-                    }
-                    Err(TryRecvError::Empty) => {}
-                    Err(TryRecvError::Disconnected) => *outstanding = false,
-                }
-            };
-            for LocalizerInput {
-                frame,
-                intrinsics,
-                seed,
-            } in rx
-            {
-                if let Some(pose) = seed {
-                    if tracker.seed(&frame, &intrinsics, pose) {
-                        tracing::info!(
-                            stamp_ns = frame.rgb_stamp_ns,
-                            "tracking continues the stored run's world frame"
-                        );
-                        for job in tracker.take_loop_jobs() {
-                            let _ = job_tx.send(job);
-                        }
-                    }
-                    continue;
-                }
-                let mut moved = false;
-                while let Ok(result) = loop_rx.try_recv() {
-                    if !publish_moved(&mut tracker, result) {
-                        return;
-                    }
-                    moved = true;
-                }
-                take_ba(&mut tracker, &mut ba_outstanding, false);
-                let mut out = tracker.track(&frame, &intrinsics);
-                if tracker.wants_ba() && !ba_outstanding {
-                    if let Some(job) = tracker.take_ba_job() {
-                        ba_outstanding = ba_tx.send(job).is_ok();
-                    }
-                }
-                for job in tracker.take_loop_jobs() {
-                    let _ = job_tx.send(job);
-                }
-                out.loop_closed = moved;
-                if tx.send(LocalizerEvent::Pose(out)).is_err() {
-                    return;
-                }
-            }
-            // The input ended: let local BA and loop closing finish what they have.
-            take_ba(&mut tracker, &mut ba_outstanding, true);
-            drop(ba_tx);
-            for job in tracker.take_loop_jobs() {
-                let _ = job_tx.send(job);
-            }
-            drop(job_tx);
-            for result in loop_rx.iter() {
-                if !publish_moved(&mut tracker, result) {
-                    return;
-                }
-            }
-            let _ = tx.send(LocalizerEvent::Finished {
-                trajectory: tracker.trajectory(),
-                keyframes: tracker.keyframe_poses(),
-                lost: tracker.lost_frames().to_vec(),
-                loops_closed: tracker.loops_closed(),
-            });
-        })?;
-    Ok(Localizer {
+/// Starts localization on the tracking pool; it ends when `input` is dropped.
+pub fn spawn(cfg: TrackerConfig, capacity: usize) -> Localizer {
+    let (input, rx) = mpsc::channel::<LocalizerInput>(capacity.max(1));
+    let (tx, events) = mpsc::channel::<LocalizerEvent>(capacity.max(1));
+    let (job_tx, job_rx) = mpsc::unbounded_channel::<LoopInput>();
+    let (loop_tx, loop_rx) = mpsc::unbounded_channel::<LoopResult>();
+    let pool = stage_pool::tracking();
+    let ba = cfg.local_ba.then(|| {
+        let (ba_tx, ba_rx) = mpsc::unbounded_channel::<BaJob>();
+        let (done_tx, done) = mpsc::unbounded_channel::<Option<BaResult>>();
+        pool.spawn(local_ba_task(ba_rx, done_tx));
+        LocalBa {
+            jobs: Some(ba_tx),
+            done,
+            outstanding: false,
+        }
+    });
+    pool.spawn(loop_closing_task(cfg.clone(), job_rx, loop_tx));
+    let task = pool.spawn(tracking_task(
+        cfg,
+        rx,
+        tx,
+        LoopClosing {
+            jobs: Some(job_tx),
+            results: loop_rx,
+        },
+        ba,
+    ));
+    Localizer {
         input,
         events,
-        thread,
-    })
+        task,
+    }
+}
+
+/// The loop-closing task's ends, seen from tracking.
+struct LoopClosing {
+    jobs: Option<mpsc::UnboundedSender<LoopInput>>,
+    results: UnboundedReceiver<LoopResult>,
+}
+
+impl LoopClosing {
+    fn send(&self, tracker: &mut Tracker) {
+        for job in tracker.take_loop_jobs() {
+            if let Some(jobs) = &self.jobs {
+                let _ = jobs.send(job);
+            }
+        }
+    }
+}
+
+/// One BA job at a time, for the newest keyframe when the last one is done; its
+/// result is taken before the first frame after it arrives, never waited for
+/// (tracking does not block on local BA) except at the end.
+struct LocalBa {
+    jobs: Option<mpsc::UnboundedSender<BaJob>>,
+    done: UnboundedReceiver<Option<BaResult>>,
+    outstanding: bool,
+}
+
+impl LocalBa {
+    fn offer(&mut self, tracker: &mut Tracker) {
+        if !tracker.wants_ba() || self.outstanding {
+            return;
+        }
+        if let (Some(jobs), Some(job)) = (&self.jobs, tracker.take_ba_job()) {
+            self.outstanding = jobs.send(job).is_ok();
+        }
+    }
+
+    fn take(&mut self, tracker: &mut Tracker) {
+        if !self.outstanding {
+            return;
+        }
+        match self.done.try_recv() {
+            Ok(result) => self.apply(tracker, result),
+            Err(TryRecvError::Empty) => {}
+            Err(TryRecvError::Disconnected) => self.outstanding = false,
+        }
+    }
+
+    async fn finish(&mut self, tracker: &mut Tracker) {
+        if self.outstanding {
+            match self.done.recv().await {
+                Some(result) => self.apply(tracker, result),
+                None => self.outstanding = false,
+            }
+        }
+        self.jobs = None;
+    }
+
+    fn apply(&mut self, tracker: &mut Tracker, result: Option<BaResult>) {
+        self.outstanding = false;
+        if let Some(result) = result {
+            tracker.apply_ba(result);
+        }
+    }
+}
+
+async fn tracking_task(
+    cfg: TrackerConfig,
+    mut rx: Receiver<LocalizerInput>,
+    tx: Sender<LocalizerEvent>,
+    mut loops: LoopClosing,
+    mut ba: Option<LocalBa>,
+) {
+    let mut tracker = match Tracker::new(cfg) {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot start the tracker");
+            return;
+        }
+    };
+    let moved_event = |tracker: &mut Tracker, result: LoopResult| {
+        tracker.apply_loop(result);
+        LocalizerEvent::KeyframesMoved(tracker.keyframe_poses())
+    };
+    while let Some(LocalizerInput {
+        frame,
+        intrinsics,
+        seed,
+    }) = rx.recv().await
+    {
+        if let Some(pose) = seed {
+            if tracker.seed(&frame, &intrinsics, pose) {
+                tracing::info!(
+                    stamp_ns = frame.rgb_stamp_ns,
+                    "tracking continues the stored run's world frame"
+                );
+                loops.send(&mut tracker);
+            }
+            continue;
+        }
+        let mut moved = false;
+        while let Ok(result) = loops.results.try_recv() {
+            if tx.send(moved_event(&mut tracker, result)).await.is_err() {
+                return;
+            }
+            moved = true;
+        }
+        if let Some(ba) = &mut ba {
+            ba.take(&mut tracker);
+        }
+        let mut out = tracker.track(&frame, &intrinsics);
+        if let Some(ba) = &mut ba {
+            ba.offer(&mut tracker);
+        }
+        loops.send(&mut tracker);
+        out.loop_closed = moved;
+        if tx.send(LocalizerEvent::Pose(out)).await.is_err() {
+            return;
+        }
+    }
+    // The input ended: let local BA and loop closing finish what they have.
+    if let Some(ba) = &mut ba {
+        ba.finish(&mut tracker).await;
+    }
+    loops.send(&mut tracker);
+    loops.jobs = None;
+    while let Some(result) = loops.results.recv().await {
+        if tx.send(moved_event(&mut tracker, result)).await.is_err() {
+            return;
+        }
+    }
+    let _ = tx
+        .send(LocalizerEvent::Finished {
+            trajectory: tracker.trajectory(),
+            keyframes: tracker.keyframe_poses(),
+            lost: tracker.lost_frames().to_vec(),
+            loops_closed: tracker.loops_closed(),
+        })
+        .await;
+}
+
+/// ORB-SLAM's split: loop closing beside tracking, so that a keyframe's loop search
+/// and graph optimization do not hold up the next frame.
+async fn loop_closing_task(
+    cfg: TrackerConfig,
+    mut jobs: UnboundedReceiver<LoopInput>,
+    results: mpsc::UnboundedSender<LoopResult>,
+) {
+    let mut closer = match LoopCloser::new(cfg) {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot start loop closing");
+            return;
+        }
+    };
+    while let Some(job) = jobs.recv().await {
+        if let Some(result) = closer.process(job) {
+            if results.send(result).is_err() {
+                return;
+            }
+        }
+    }
 }
 
 /// ORB-SLAM's local mapping role: one window at a time, answered in order.
-fn spawn_local_ba(
-    jobs: mpsc::Receiver<BaJob>,
-    done: mpsc::Sender<Option<BaResult>>,
-) -> std::io::Result<JoinHandle<()>> {
-    std::thread::Builder::new()
-        .name("local-ba".into())
-        .spawn(move || {
-            for job in jobs {
-                let started = std::time::Instant::now();
-                let result = local_ba::solve(&job);
-                tracing::debug!(
-                    keyframes = job.keyframes.len(),
-                    points = job.points.len(),
-                    observations = job.observations.len(),
-                    ms = started.elapsed().as_secs_f64() * 1e3,
-                    solved = result.is_some(),
-                    "local BA"
-                );
-                if done.send(result).is_err() {
-                    return;
-                }
-            }
-        })
+async fn local_ba_task(
+    mut jobs: UnboundedReceiver<BaJob>,
+    done: mpsc::UnboundedSender<Option<BaResult>>,
+) {
+    while let Some(job) = jobs.recv().await {
+        let started = std::time::Instant::now();
+        let result = local_ba::solve(&job);
+        tracing::debug!(
+            keyframes = job.keyframes.len(),
+            points = job.points.len(),
+            observations = job.observations.len(),
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            solved = result.is_some(),
+            "local BA"
+        );
+        if done.send(result).is_err() {
+            return;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -223,15 +277,16 @@ mod tests {
             .join("../tests/fixtures/tum_fr1_rpy_5");
         let dump = semlink_rgbd::tum::TumDump::open(&dir).expect("fixture");
         let k = dump.intrinsics().expect("intrinsics").clone();
-        let loc = spawn(TrackerConfig::default(), 2).expect("thread");
+        let loc = spawn(TrackerConfig::default(), 2);
         let stamps: Vec<u64> = (0..dump.len())
             .map(|i| dump.load(i).expect("frame").rgb_stamp_ns)
             .collect();
+        let (input, mut events) = (loc.input, loc.events);
         let feeder = std::thread::spawn(move || {
             for i in 0..dump.len() {
                 let frame = dump.load(i).expect("frame");
-                loc.input
-                    .send(LocalizerInput {
+                input
+                    .blocking_send(LocalizerInput {
                         frame,
                         intrinsics: k.clone(),
                         seed: None,
@@ -241,7 +296,7 @@ mod tests {
         });
         let mut poses = Vec::new();
         let mut finished = None;
-        for ev in loc.events.iter() {
+        while let Some(ev) = events.blocking_recv() {
             match ev {
                 LocalizerEvent::Pose(p) => poses.push(p),
                 LocalizerEvent::KeyframesMoved(_) => {}
@@ -273,10 +328,10 @@ mod tests {
             .join("../tests/fixtures/tum_fr1_rpy_5");
         let dump = semlink_rgbd::tum::TumDump::open(&dir).expect("fixture");
         let k = dump.intrinsics().expect("intrinsics").clone();
-        let loc = spawn(TrackerConfig::default(), 8).expect("thread");
+        let mut loc = spawn(TrackerConfig::default(), 8);
         for (n, i) in frames.enumerate() {
             loc.input
-                .send(LocalizerInput {
+                .blocking_send(LocalizerInput {
                     frame: dump.load(i).expect("frame"),
                     intrinsics: k.clone(),
                     seed: seed.filter(|_| n == 0),
@@ -286,7 +341,7 @@ mod tests {
         drop(loc.input);
         let mut poses = Vec::new();
         let mut trajectory = None;
-        for ev in loc.events.iter() {
+        while let Some(ev) = loc.events.blocking_recv() {
             match ev {
                 LocalizerEvent::Pose(p) => {
                     poses.push((p.stamp_ns, p.world_from_camera.expect("tracked")))

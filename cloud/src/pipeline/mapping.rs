@@ -3,9 +3,10 @@
 //! labelled scan and its pose, both in frame order, and inserts it. A [`MapObserver`]
 //! sees the map after each frame: the live service publishes it from there.
 
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
+
+use tokio::sync::mpsc::{Receiver, UnboundedReceiver};
 
 use super::localize::LocalizerEvent;
 use crate::fuse::{FramePose, MapUpdate, Mapper};
@@ -16,8 +17,8 @@ use crate::{CloudError, CloudResult};
 
 /// Where the mapper's poses come from.
 pub enum PoseSource {
-    /// The localization thread's events (one `Pose` per frame, in order).
-    Localizer(Receiver<LocalizerEvent>),
+    /// The localizer's events (one `Pose` per frame, in order).
+    Localizer(UnboundedReceiver<LocalizerEvent>),
     /// Fixed poses by frame stamp (ground truth), e.g. before localization is trusted.
     Given(Vec<StampedPose>),
 }
@@ -65,7 +66,7 @@ fn lock(mapper: &SharedMapper) -> std::sync::MutexGuard<'_, Mapper> {
     mapper.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// How often an idle mapping thread tells its observer.
+/// How often an idle mapping stage tells its observer.
 const IDLE_TICK: Duration = Duration::from_millis(250);
 
 /// What a mapping run gives besides the map.
@@ -76,12 +77,12 @@ pub struct MappingRun {
     pub loops_closed: usize,
 }
 
-/// The mapping loop, on the caller's thread: labelled scans in frame order, each with
-/// its pose, into the map until the segmentation output ends.
-pub fn run_mapping(
+/// The mapping loop (a stage task): labelled scans in frame order, each with its pose,
+/// into the map until the segmentation output ends.
+pub async fn run_mapping(
     mapper: &SharedMapper,
-    scans: Receiver<CloudResult<SegmentedFrame>>,
-    poses: PoseSource,
+    mut scans: Receiver<CloudResult<SegmentedFrame>>,
+    mut poses: PoseSource,
     observer: &mut dyn MapObserver,
     keep_frames: bool,
 ) -> CloudResult<MappingRun> {
@@ -93,15 +94,15 @@ pub fn run_mapping(
         PoseSource::Localizer(_) => Default::default(),
     };
     loop {
-        let seg = match scans.recv_timeout(IDLE_TICK) {
-            Ok(seg) => seg?,
-            Err(RecvTimeoutError::Timeout) => {
+        let seg = match tokio::time::timeout(IDLE_TICK, scans.recv()).await {
+            Ok(Some(seg)) => seg?,
+            Err(_) => {
                 observer.idle(&lock(mapper));
                 continue;
             }
-            Err(RecvTimeoutError::Disconnected) => break,
+            Ok(None) => break,
         };
-        let pose = match &poses {
+        let pose = match &mut poses {
             PoseSource::Given(_) => given.get(&seg.stamp_ns).map(|p| FramePose {
                 world_from_camera: p.world_from_camera,
                 anchor: None,
@@ -113,7 +114,7 @@ pub fn run_mapping(
                     trajectory: &mut trajectory,
                     loops_closed: &mut loops_closed,
                 };
-                next_pose(events, seg.stamp_ns, &mut state)?
+                next_pose(events, seg.stamp_ns, &mut state).await?
             }
         };
         let mut map = lock(mapper);
@@ -140,14 +141,14 @@ pub fn run_mapping(
             frames.push(frame);
         }
     }
-    if let PoseSource::Localizer(events) = &poses {
+    if let PoseSource::Localizer(events) = &mut poses {
         let mut state = LocalizerState {
             mapper,
             observer: &mut *observer,
             trajectory: &mut trajectory,
             loops_closed: &mut loops_closed,
         };
-        drain(events, &mut state)?;
+        drain(events, &mut state).await?;
     }
     observer.finished(&lock(mapper), trajectory.as_deref());
     Ok(MappingRun {
@@ -189,15 +190,16 @@ impl LocalizerState<'_> {
 }
 
 /// Reads localizer events up to this frame's pose, applying keyframe moves on the way.
-fn next_pose(
-    events: &Receiver<LocalizerEvent>,
+async fn next_pose(
+    events: &mut UnboundedReceiver<LocalizerEvent>,
     stamp_ns: u64,
-    state: &mut LocalizerState,
+    state: &mut LocalizerState<'_>,
 ) -> CloudResult<Option<FramePose>> {
     loop {
         let ev = events
             .recv()
-            .map_err(|_| CloudError::Internal("the localization thread ended early".into()))?;
+            .await
+            .ok_or_else(|| CloudError::Internal("the localization stage ended early".into()))?;
         let finished = matches!(ev, LocalizerEvent::Finished { .. });
         match state.apply(ev)? {
             Some(p) if p.stamp_ns == stamp_ns => {
@@ -215,8 +217,11 @@ fn next_pose(
 }
 
 /// The events after the last scan: keyframe moves and the final trajectory.
-fn drain(events: &Receiver<LocalizerEvent>, state: &mut LocalizerState) -> CloudResult<()> {
-    for ev in events.iter() {
+async fn drain(
+    events: &mut UnboundedReceiver<LocalizerEvent>,
+    state: &mut LocalizerState<'_>,
+) -> CloudResult<()> {
+    while let Some(ev) = events.recv().await {
         state.apply(ev)?;
     }
     Ok(())

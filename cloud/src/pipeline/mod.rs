@@ -1,12 +1,14 @@
-//! The cloud's threads: one worker per edge run (robot id + run id), fed by
+//! The cloud's run pipelines: one worker per edge run (robot id + run id), fed by
 //! the ingest streams through a bounded channel. A worker is a plain sequence
 //! of stages — dedup → [`FrameDecoder`] → [`FrameAligner`] → [`DumpRecorder`] —
 //! and answers each frame with an ack; with localization on, each aligned
-//! frame also goes to the run's localization thread (bounded: a slow tracker
+//! frame also goes to the run's localization stage (bounded: a slow tracker
 //! slows the acks rather than skip frames), whose poses land in the run's
 //! `trajectory.txt`; with mapping on, to segmentation and the run's live map too
 //! ([`live_map`]). Each run has a [`RunView`] the HTTP API reads. Shutdown: the
-//! worker ends when every sender is dropped, flushing the aligner.
+//! worker ends when every sender is dropped, flushing the aligner. Workers and
+//! stages are tasks on the pools every run shares ([`stage_pool`]): the number of
+//! threads does not grow with the runs.
 
 pub mod error_plot;
 pub mod live_map;
@@ -20,6 +22,7 @@ pub mod priority;
 pub mod replay;
 pub mod run_view;
 pub mod skip_queue;
+pub mod stage_pool;
 pub mod stages;
 pub mod trajectory_writer;
 
@@ -230,10 +233,7 @@ impl Pipelines {
             retry_from: None,
             metrics: Arc::clone(&self.metrics),
         };
-        std::thread::Builder::new()
-            .name(format!("run-{robot_id}-{run_id}"))
-            .spawn(move || worker.run(rx))
-            .map_err(|e| CloudError::Internal(format!("cannot start worker: {e}")))?;
+        stage_pool::tracking().spawn(worker.run(rx));
         runs.insert(
             (robot_id.to_string(), run_id),
             RunEntry {
@@ -257,7 +257,7 @@ impl Pipelines {
     }
 
     /// Ends the workers of runs no session has fed for `idle`: their senders
-    /// drop, the worker flushes and stops, and its localization thread writes
+    /// drop, the worker flushes and stops, and its localization stage writes
     /// the run's final trajectory. An edge reconnecting later starts afresh.
     pub fn reap(&self, idle: Duration) -> usize {
         let mut runs = self.runs.lock().unwrap_or_else(|e| e.into_inner());
@@ -291,12 +291,12 @@ struct RunWorker {
 }
 
 impl RunWorker {
-    fn run(mut self, mut jobs: mpsc::Receiver<Job>) {
-        self.track_stored_frames();
-        while let Some(job) = jobs.blocking_recv() {
-            let ack = self.process(&job);
+    async fn run(mut self, mut jobs: mpsc::Receiver<Job>) {
+        self.track_stored_frames().await;
+        while let Some(job) = jobs.recv().await {
+            let ack = self.process(&job).await;
             // A closed reply channel means the session ended; its edge will re-send.
-            let _ = job.reply.blocking_send(ack);
+            let _ = job.reply.send(ack).await;
         }
         let n = self.aligner.flush();
         self.metrics.unpaired.inc_by(n);
@@ -311,7 +311,7 @@ impl RunWorker {
     /// stored frames after it that the trajectory does not hold yet (acknowledged,
     /// then the cloud stopped before tracking them) are tracked, in order, before any
     /// new frame.
-    fn track_stored_frames(&mut self) {
+    async fn track_stored_frames(&mut self) {
         let Some(live) = &self.live else { return };
         let dir = self.recorder.dir();
         if !dir.join("rgb.txt").is_file() {
@@ -343,7 +343,7 @@ impl RunWorker {
             .take(SEED_CANDIDATES);
         for (i, pose) in seeds {
             let Ok(frame) = dump.load(i) else { continue };
-            if live.seed(frame, &intrinsics, pose).is_err() {
+            if live.seed_async(frame, &intrinsics, pose).await.is_err() {
                 return;
             }
         }
@@ -355,7 +355,7 @@ impl RunWorker {
                 continue;
             }
             let Ok(frame) = dump.load(i) else { continue };
-            if live.track_only(frame, &intrinsics).is_err() {
+            if live.track_only_async(frame, &intrinsics).await.is_err() {
                 return;
             }
             self.view.counts.received.fetch_add(1, Ordering::Relaxed);
@@ -366,7 +366,7 @@ impl RunWorker {
         }
     }
 
-    fn process(&mut self, job: &Job) -> pb::FrameAck {
+    async fn process(&mut self, job: &Job) -> pb::FrameAck {
         let received = Instant::now();
         let sequence = job.frame.header.as_ref().map_or(0, |h| h.sequence);
         let mut ack = pb::FrameAck {
@@ -416,7 +416,7 @@ impl RunWorker {
                 self.retry_from = None;
             }
         }
-        let result = self.decode_align_record(job, received);
+        let result = self.decode_align_record(job, received).await;
         if let Some((_, decoder)) = &mut self.decoder {
             ack.keyframe_request = decoder.take_keyframe_request();
         }
@@ -464,7 +464,7 @@ impl RunWorker {
         ack
     }
 
-    fn decode_align_record(&mut self, job: &Job, received: Instant) -> CloudResult<u32> {
+    async fn decode_align_record(&mut self, job: &Job, received: Instant) -> CloudResult<u32> {
         let decoder = match &mut self.decoder {
             // A reconnecting edge's next session keeps the run's decoder, and
             // with it an H.264 stream's reference chain.
@@ -502,9 +502,13 @@ impl RunWorker {
         for pair in self.aligner.process(decoded.rgb, decoded.depth) {
             self.recorder.process(&pair, &decoded.intrinsics)?;
             if let Some(live) = &self.live {
-                if live.feed(pair, &decoded.intrinsics, received).is_err() {
+                if live
+                    .feed_async(pair, &decoded.intrinsics, received)
+                    .await
+                    .is_err()
+                {
                     tracing::error!(
-                        "the localization thread has ended; frames are no longer tracked"
+                        "the localization stage has ended; frames are no longer tracked"
                     );
                     self.live = None;
                 }

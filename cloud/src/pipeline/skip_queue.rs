@@ -54,6 +54,8 @@ impl<T> State<T> {
 pub struct SkipQueue<T> {
     state: Mutex<State<T>>,
     ready: Condvar,
+    /// [`Self::ready`] for a feeder that is a stage task (it must not block a thread).
+    room: tokio::sync::Notify,
     capacity: usize,
     /// Told when a frame arrives or the queue closes, after its lock is released: a
     /// stage serving several queues ([`SkipQueue::try_take`]) waits on its own signal.
@@ -84,6 +86,7 @@ impl<T> SkipQueue<T> {
                 skipped_keyframes: 0,
             }),
             ready: Condvar::new(),
+            room: tokio::sync::Notify::new(),
             capacity: capacity.max(1),
             waker: Mutex::new(None),
         }
@@ -144,6 +147,29 @@ impl<T> SkipQueue<T> {
         while !s.waiting.is_empty() && !s.closed {
             s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
         }
+        self.push_unless_closed(s, stamp_ns, item);
+    }
+
+    /// [`Self::put_when_empty`] for a feeder that is a task: it waits without
+    /// holding its thread.
+    pub async fn put_when_empty_async(&self, stamp_ns: u64, item: T) {
+        loop {
+            // Registered before the check, so that a take in between is not missed.
+            let room = self.room.notified();
+            tokio::pin!(room);
+            room.as_mut().enable();
+            {
+                let s = self.lock();
+                if s.waiting.is_empty() || s.closed {
+                    self.push_unless_closed(s, stamp_ns, item);
+                    return;
+                }
+            }
+            room.await;
+        }
+    }
+
+    fn push_unless_closed(&self, mut s: MutexGuard<'_, State<T>>, stamp_ns: u64, item: T) {
         if s.closed {
             return;
         }
@@ -179,6 +205,7 @@ impl<T> SkipQueue<T> {
     pub fn close(&self) {
         self.lock().closed = true;
         self.ready.notify_all();
+        self.room.notify_waiters();
         self.wake();
     }
 
@@ -237,6 +264,7 @@ impl<T> SkipQueue<T> {
         let taken = s.waiting.pop_front().map(|w| (w.item, at));
         // A producer may be waiting for the queue to empty.
         self.ready.notify_all();
+        self.room.notify_waiters();
         taken
     }
 }

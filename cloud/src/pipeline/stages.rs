@@ -2,7 +2,7 @@
 //! place for every feed: `serve` (the run's worker feeds it after dedup → decode → align
 //! → record), `track` and `map` (a dump through a colour codec feeds it).
 //!
-//! - **Localization** (with loop closing and local BA on threads of their own) sees
+//! - **Localization** (with loop closing and local BA as tasks of their own) sees
 //!   every frame: [`StageInput::feed`] waits when it is behind.
 //! - With a map, **segmentation** takes frames from a [`SkipQueue`]: the newest
 //!   keyframe waiting first, then the newest frame (`SkipPolicy::KeyframesFirst`), or
@@ -10,15 +10,19 @@
 //!   run's own (offline), or on the live service's threads every run shares
 //!   ([`Segmentation::Pool`]).
 //! - **Mapping** fuses each labelled scan at its pose and follows loop closures.
-//! - A **poses** thread hands the localizer's events to the feeder's [`PoseSink`] (a
+//! - A **poses** task hands the localizer's events to the feeder's [`PoseSink`] (a
 //!   report, the live view, the trajectory file), tells the skip queue which frames are
 //!   keyframes, and forwards the events to mapping over an unbounded channel, so that a
 //!   slow map never holds up tracking.
+//!
+//! Localization, poses and mapping are tasks on the pools every run shares
+//! ([`super::stage_pool`]), not threads of the run's own.
 
-use std::sync::mpsc::{self, SyncSender};
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::Instant;
+
+use tokio::sync::mpsc::{self, Sender};
+use tokio::task::JoinHandle;
 
 use nalgebra::Isometry3;
 use semlink_nn::segment::Segmenter;
@@ -28,6 +32,7 @@ use semlink_rgbd::RgbdFrame;
 use super::localize::{self, LocalizerEvent, LocalizerInput};
 use super::mapping::{run_mapping, MapObserver, MappingRun, PoseSource, SharedMapper};
 use super::skip_queue::SkipQueue;
+use super::stage_pool;
 use crate::localize::trajectory::StampedPose;
 use crate::localize::TrackerConfig;
 use crate::segment::{spawn_segmentation_from, SegmentInput, SegmentationPool};
@@ -85,7 +90,7 @@ pub struct MapStage {
     pub keep_frames: bool,
 }
 
-/// Sees every event of the localizer, on the poses thread, in order.
+/// Sees every event of the localizer, on the poses task, in order.
 pub trait PoseSink: Send + 'static {
     fn event(&mut self, event: &LocalizerEvent);
 }
@@ -96,13 +101,13 @@ impl PoseSink for NoPoses {
     fn event(&mut self, _event: &LocalizerEvent) {}
 }
 
-/// The localization thread has ended: nothing more is tracked.
+/// The localization task has ended: nothing more is tracked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StagesEnded;
 
 /// The feeder's end. Dropping it ends the stages, localization first.
 pub struct StageInput {
-    localizer: Option<SyncSender<LocalizerInput>>,
+    localizer: Option<Sender<LocalizerInput>>,
     segmentation: Option<SegmentationFeed>,
 }
 
@@ -113,6 +118,15 @@ struct SegmentationFeed {
     on_skip: Arc<dyn Fn(usize) + Send + Sync>,
 }
 
+/// A frame segmentation takes only once nothing waits (`SkipPolicy::EveryFrame`).
+struct WaitingPut<'a> {
+    queue: &'a SkipQueue<SegmentInput>,
+    stamp_ns: u64,
+    input: SegmentInput,
+}
+
+/// The sync calls are for feeders outside the stage pools (the offline commands'
+/// threads); a stage task (the run's worker) uses the `_async` ones.
 impl StageInput {
     /// One aligned frame, received (decoded) at `received`, to every stage.
     pub fn feed(
@@ -121,58 +135,105 @@ impl StageInput {
         intrinsics: &Intrinsics,
         received: Instant,
     ) -> Result<(), StagesEnded> {
-        if let Some(seg) = &self.segmentation {
-            let stamp = frame.rgb_stamp_ns;
-            let input = SegmentInput {
-                frame: Arc::new(frame.clone()),
-                intrinsics: intrinsics.clone(),
-                received,
-            };
-            match seg.policy {
-                SkipPolicy::KeyframesFirst => {
-                    let skipped = seg.queue.put(stamp, input);
-                    if skipped > 0 {
-                        (seg.on_skip)(skipped);
-                    }
-                }
-                SkipPolicy::EveryFrame => seg.queue.put_when_empty(stamp, input),
-            }
+        if let Some(w) = self.offer_segmentation(&frame, intrinsics, received) {
+            w.queue.put_when_empty(w.stamp_ns, w.input);
         }
         self.track_only(frame, intrinsics)
     }
 
+    /// [`Self::feed`] from a stage task.
+    pub async fn feed_async(
+        &self,
+        frame: RgbdFrame,
+        intrinsics: &Intrinsics,
+        received: Instant,
+    ) -> Result<(), StagesEnded> {
+        if let Some(w) = self.offer_segmentation(&frame, intrinsics, received) {
+            w.queue.put_when_empty_async(w.stamp_ns, w.input).await;
+        }
+        self.track_only_async(frame, intrinsics).await
+    }
+
+    /// Puts the frame in segmentation's queue by the policy; what is left to wait for.
+    fn offer_segmentation(
+        &self,
+        frame: &RgbdFrame,
+        intrinsics: &Intrinsics,
+        received: Instant,
+    ) -> Option<WaitingPut<'_>> {
+        let seg = self.segmentation.as_ref()?;
+        let stamp_ns = frame.rgb_stamp_ns;
+        let input = SegmentInput {
+            frame: Arc::new(frame.clone()),
+            intrinsics: intrinsics.clone(),
+            received,
+        };
+        match seg.policy {
+            SkipPolicy::KeyframesFirst => {
+                let skipped = seg.queue.put(stamp_ns, input);
+                if skipped > 0 {
+                    (seg.on_skip)(skipped);
+                }
+                None
+            }
+            SkipPolicy::EveryFrame => Some(WaitingPut {
+                queue: &seg.queue,
+                stamp_ns,
+                input,
+            }),
+        }
+    }
+
     /// A frame for localization alone (one stored earlier, whose map is not rebuilt).
     pub fn track_only(&self, frame: RgbdFrame, intrinsics: &Intrinsics) -> Result<(), StagesEnded> {
-        self.to_localizer(frame, intrinsics, None)
+        match &self.localizer {
+            Some(tx) => tx
+                .blocking_send(localizer_input(frame, intrinsics, None))
+                .map_err(|_| StagesEnded),
+            None => Ok(()),
+        }
+    }
+
+    /// [`Self::track_only`] from a stage task.
+    pub async fn track_only_async(
+        &self,
+        frame: RgbdFrame,
+        intrinsics: &Intrinsics,
+    ) -> Result<(), StagesEnded> {
+        self.to_localizer(localizer_input(frame, intrinsics, None))
+            .await
     }
 
     /// A frame tracked before, at `world_from_camera` (a run resumed from disk): where
-    /// tracking continues that run's world frame, if it has not started yet.
-    pub fn seed(
+    /// tracking continues that run's world frame, if it has not started yet. From a
+    /// stage task (the run's worker).
+    pub async fn seed_async(
         &self,
         frame: RgbdFrame,
         intrinsics: &Intrinsics,
         world_from_camera: Isometry3<f64>,
     ) -> Result<(), StagesEnded> {
-        self.to_localizer(frame, intrinsics, Some(world_from_camera))
+        self.to_localizer(localizer_input(frame, intrinsics, Some(world_from_camera)))
+            .await
     }
 
-    fn to_localizer(
-        &self,
-        frame: RgbdFrame,
-        intrinsics: &Intrinsics,
-        seed: Option<Isometry3<f64>>,
-    ) -> Result<(), StagesEnded> {
+    async fn to_localizer(&self, input: LocalizerInput) -> Result<(), StagesEnded> {
         match &self.localizer {
-            Some(tx) => tx
-                .send(LocalizerInput {
-                    frame,
-                    intrinsics: intrinsics.clone(),
-                    seed,
-                })
-                .map_err(|_| StagesEnded),
+            Some(tx) => tx.send(input).await.map_err(|_| StagesEnded),
             None => Ok(()),
         }
+    }
+}
+
+fn localizer_input(
+    frame: RgbdFrame,
+    intrinsics: &Intrinsics,
+    seed: Option<Isometry3<f64>>,
+) -> LocalizerInput {
+    LocalizerInput {
+        frame,
+        intrinsics: intrinsics.clone(),
+        seed,
     }
 }
 
@@ -188,12 +249,12 @@ impl Drop for StageInput {
 /// The running stages; [`Self::join`] waits for them after the input is dropped.
 pub struct Stages<S> {
     localization: Option<JoinHandle<()>>,
-    poses: PosesThread<S>,
-    segmentation: Option<JoinHandle<()>>,
+    poses: PosesTask<S>,
+    segmentation: Option<std::thread::JoinHandle<()>>,
     mapping: Option<JoinHandle<CloudResult<MappingRun>>>,
 }
 
-enum PosesThread<S> {
+enum PosesTask<S> {
     Running(JoinHandle<S>),
     /// Nothing is tracked: the sink sees no event.
     Idle(S),
@@ -205,7 +266,7 @@ pub struct StagesResult<S> {
     pub mapping: Option<MappingRun>,
 }
 
-/// The segmentation thread's frames: what the skip policy hands it. Dropped when
+/// The offline segmentation thread's frames: what the skip policy hands it. Dropped when
 /// that thread ends, for any reason, it closes the queue, so that a feeder with
 /// `SkipPolicy::EveryFrame` does not wait for a stage that has stopped (an error in
 /// segmentation or mapping ends both).
@@ -244,44 +305,36 @@ pub fn start<S: PoseSink>(
     mut sink: S,
 ) -> CloudResult<(StageInput, Stages<S>)> {
     let keyframes = map.as_ref().map(|m| Arc::clone(&m.queue));
-    let (localizer, localization, poses_thread, pose_source) = match poses {
+    let (localizer, localization, poses_task, pose_source) = match poses {
         Poses::Tracked { tracker, queue } => {
-            let loc = localize::spawn(tracker, queue).map_err(internal)?;
-            let (to_mapping, from_tee) = mpsc::channel::<LocalizerEvent>();
+            let loc = localize::spawn(tracker, queue);
+            let (to_mapping, from_tee) = mpsc::unbounded_channel::<LocalizerEvent>();
             let mut to_mapping = map.is_some().then_some(to_mapping);
-            let events = loc.events;
-            let tee = std::thread::Builder::new()
-                .name("poses".into())
-                .spawn(move || {
-                    for event in events {
-                        if let (LocalizerEvent::Pose(p), Some(q)) = (&event, &keyframes) {
-                            if p.keyframe.is_some() {
-                                q.mark_keyframe(p.stamp_ns);
-                            }
-                        }
-                        sink.event(&event);
-                        if let Some(tx) = &to_mapping {
-                            if tx.send(event).is_err() {
-                                to_mapping = None;
-                            }
+            let mut events = loc.events;
+            let tee = stage_pool::tracking().spawn(async move {
+                while let Some(event) = events.recv().await {
+                    if let (LocalizerEvent::Pose(p), Some(q)) = (&event, &keyframes) {
+                        if p.keyframe.is_some() {
+                            q.mark_keyframe(p.stamp_ns);
                         }
                     }
-                    sink
-                })
-                .map_err(internal)?;
+                    sink.event(&event);
+                    if let Some(tx) = &to_mapping {
+                        if tx.send(event).is_err() {
+                            to_mapping = None;
+                        }
+                    }
+                }
+                sink
+            });
             (
                 Some(loc.input),
-                Some(loc.thread),
-                PosesThread::Running(tee),
+                Some(loc.task),
+                PosesTask::Running(tee),
                 PoseSource::Localizer(from_tee),
             )
         }
-        Poses::Given(given) => (
-            None,
-            None,
-            PosesThread::Idle(sink),
-            PoseSource::Given(given),
-        ),
+        Poses::Given(given) => (None, None, PosesTask::Idle(sink), PoseSource::Given(given)),
     };
     let (segmentation, mapping, feed) = match map {
         Some(m) => {
@@ -315,20 +368,19 @@ pub fn start<S: PoseSink>(
             };
             let (mapper, mut observer, keep, background) =
                 (m.mapper, m.observer, m.keep_frames, m.background);
-            let mapping = std::thread::Builder::new()
-                .name("mapping".into())
-                .spawn(move || {
-                    if background {
-                        super::priority::background_thread();
-                    }
-                    let run = run_mapping(&mapper, scans, pose_source, observer.as_mut(), keep);
-                    if let Err(e) = &run {
-                        // The live service does not join: say it here.
-                        tracing::error!(error = %e, "the mapping stage stopped");
-                    }
-                    run
-                })
-                .map_err(internal)?;
+            let pool = if background {
+                stage_pool::background()
+            } else {
+                stage_pool::tracking()
+            };
+            let mapping = pool.spawn(async move {
+                let run = run_mapping(&mapper, scans, pose_source, observer.as_mut(), keep).await;
+                if let Err(e) = &run {
+                    // The live service does not join: say it here.
+                    tracing::error!(error = %e, "the mapping stage stopped");
+                }
+                run
+            });
             let feed = SegmentationFeed {
                 queue: m.queue,
                 policy: m.policy,
@@ -345,7 +397,7 @@ pub fn start<S: PoseSink>(
         },
         Stages {
             localization,
-            poses: poses_thread,
+            poses: poses_task,
             segmentation,
             mapping,
         },
@@ -354,21 +406,22 @@ pub fn start<S: PoseSink>(
 
 impl<S> Stages<S> {
     /// Waits for every stage (drop the input first).
+    /// From a thread outside the stage pools (the offline commands).
     pub fn join(self) -> CloudResult<StagesResult<S>> {
-        let panicked = |what: &str| CloudError::Internal(format!("the {what} thread panicked"));
         let mapping = match self.mapping {
-            Some(t) => Some(t.join().map_err(|_| panicked("mapping"))??),
+            Some(t) => Some(stage_pool::wait(t, "mapping")??),
             None => None,
         };
         if let Some(t) = self.segmentation {
-            t.join().map_err(|_| panicked("segmentation"))?;
+            t.join()
+                .map_err(|_| CloudError::Internal("the segmentation thread panicked".into()))?;
         }
         if let Some(t) = self.localization {
-            t.join().map_err(|_| panicked("localization"))?;
+            stage_pool::wait(t, "localization")?;
         }
         let sink = match self.poses {
-            PosesThread::Running(t) => t.join().map_err(|_| panicked("poses"))?,
-            PosesThread::Idle(sink) => sink,
+            PosesTask::Running(t) => stage_pool::wait(t, "poses")?,
+            PosesTask::Idle(sink) => sink,
         };
         Ok(StagesResult { sink, mapping })
     }

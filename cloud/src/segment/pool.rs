@@ -11,10 +11,11 @@
 //! and delivered when the mapping takes it, and the run gets no new frame until then.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
+
 use std::time::Duration;
+use tokio::sync::mpsc::{self, error::TrySendError, Receiver, Sender};
 
 use semlink_nn::classes::ClassList;
 use semlink_nn::segment::Segmenter;
@@ -62,7 +63,7 @@ struct PoolState {
 /// One run's share of the pool.
 struct PoolRun {
     queue: Arc<SkipQueue<SegmentInput>>,
-    scans: SyncSender<CloudResult<SegmentedFrame>>,
+    scans: Sender<CloudResult<SegmentedFrame>>,
     on_skip: Arc<dyn Fn(usize) + Send + Sync>,
     max_depth_m: f64,
     voxel_m: f64,
@@ -135,7 +136,7 @@ impl SegmentationPool {
         max_depth_m: f64,
         voxel_m: f64,
     ) -> Receiver<CloudResult<SegmentedFrame>> {
-        let (scans, output) = mpsc::sync_channel(1);
+        let (scans, output) = mpsc::channel(1);
         let run = Arc::new(PoolRun {
             queue: Arc::clone(&queue),
             scans,
@@ -223,7 +224,7 @@ fn deliver(run: &PoolRun, scan: CloudResult<SegmentedFrame>) -> Delivery {
             *lock(&run.parked) = Some(scan);
             Delivery::Parked
         }
-        Err(TrySendError::Disconnected(_)) => {
+        Err(TrySendError::Closed(_)) => {
             run.gone.store(true, Ordering::Release);
             Delivery::Gone
         }

@@ -3,7 +3,6 @@
 //! labels into a scan for the mapping step (`fuse`). Which frames it gets, and which
 //! it skips, is the composition's business (`pipeline::stages`).
 
-use std::sync::mpsc::{self, Receiver};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
@@ -11,6 +10,7 @@ use std::time::Instant;
 use semlink_nn::segment::Segmenter;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
+use tokio::sync::mpsc::{self, Receiver};
 
 use crate::fuse::CameraScan;
 use crate::localize::camera::{Camera, UndistortGrid};
@@ -45,7 +45,7 @@ pub fn spawn_segmentation_from(
     capacity: usize,
     background: bool,
 ) -> std::io::Result<(Receiver<CloudResult<SegmentedFrame>>, JoinHandle<()>)> {
-    let (tx, output) = mpsc::sync_channel(capacity);
+    let (tx, output) = mpsc::channel(capacity.max(1));
     let thread = std::thread::Builder::new()
         .name("segmentation".into())
         .spawn(move || {
@@ -59,7 +59,8 @@ pub fn spawn_segmentation_from(
             for job in frames {
                 let result =
                     segment_frame(segmenter.as_ref(), &mut camera, &job, max_depth_m, voxel_m);
-                if tx.send(result).is_err() {
+                // A thread of its own, outside the stage pools: it may block.
+                if tx.blocking_send(result).is_err() {
                     return;
                 }
             }

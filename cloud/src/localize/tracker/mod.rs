@@ -169,7 +169,8 @@ fn renormalized(p: Isometry3<f64>) -> Isometry3<f64> {
 
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> CvResult<Self> {
-        // One core: the tracker owns its thread, OpenCV must not spread out.
+        // One core: OpenCV must not spread out (the stage pools set this on each of
+        // their threads too, `pipeline::stage_pool`).
         opencv::core::set_num_threads(1)?;
         Ok(Self {
             orb: OrbExtractor::new(cfg.orb_features)?,

@@ -97,7 +97,7 @@ fn join(
 fn one_thread_serves_every_run_in_turn_each_in_order() {
     let (pool, calls) = pool(1, 2);
     let (frame, k) = fixture_frame();
-    let runs: Vec<_> = (0..3).map(|_| join(&pool)).collect();
+    let mut runs: Vec<_> = (0..3).map(|_| join(&pool)).collect();
     assert_eq!(pool.runs(), 3);
     // Every frame, as `SkipPolicy::EveryFrame` feeds them: each feeder waits for the pool.
     let _ = SkipPolicy::EveryFrame;
@@ -114,9 +114,11 @@ fn one_thread_serves_every_run_in_turn_each_in_order() {
             })
         })
         .collect();
-    for (r, (_, scans)) in runs.iter().enumerate() {
+    for (r, (_, scans)) in runs.iter_mut().enumerate() {
         // The run's input ends (its sender dropped) once its queue is closed and empty.
-        let stamps: Vec<u64> = scans.iter().map(|s| s.expect("scan").stamp_ns).collect();
+        let stamps: Vec<u64> = std::iter::from_fn(|| scans.blocking_recv())
+            .map(|s| s.expect("scan").stamp_ns)
+            .collect();
         let want: Vec<u64> = (1..=5).map(|i| r as u64 * 100 + i).collect();
         assert_eq!(stamps, want, "run {r}");
     }
@@ -133,7 +135,7 @@ fn a_run_nobody_reads_holds_up_no_other_run() {
     let (pool, _) = pool(1, 1);
     let (frame, k) = fixture_frame();
     let (stuck, _stuck_scans) = join(&pool);
-    let (queue, scans) = join(&pool);
+    let (queue, mut scans) = join(&pool);
     // The stuck run's first scan fills its channel, the next is parked, the rest wait
     // in its queue; the other run's frames go through meanwhile.
     for i in 1..=4 {
@@ -141,8 +143,12 @@ fn a_run_nobody_reads_holds_up_no_other_run() {
     }
     for i in 1..=3u64 {
         queue.put_when_empty(i, input(&frame, &k, 1000 + i));
-        let scan = scans
-            .recv_timeout(Duration::from_secs(10))
+        // The timer exists only inside a runtime: made there.
+        let wait = async { tokio::time::timeout(Duration::from_secs(10), scans.recv()).await };
+        let scan = crate::pipeline::stage_pool::tracking()
+            .block_on(wait)
+            .ok()
+            .flatten()
             .expect("served")
             .expect("scan");
         assert_eq!(scan.stamp_ns, 1000 + i);
