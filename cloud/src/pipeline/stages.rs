@@ -125,23 +125,20 @@ struct WaitingPut<'a> {
     input: SegmentInput,
 }
 
-/// The sync calls are for feeders outside the stage pools (the offline commands'
-/// threads); a stage task (the run's worker) uses the `_async` ones.
+/// A stage task (the run's worker) feeds with the `_async` calls; a feeder outside
+/// the stage pools (an offline command's thread) with [`StageInput::feed`].
 impl StageInput {
-    /// One aligned frame, received (decoded) at `received`, to every stage.
+    /// [`Self::feed_async`] from a thread outside the stage pools (it waits there).
     pub fn feed(
         &self,
         frame: RgbdFrame,
         intrinsics: &Intrinsics,
         received: Instant,
     ) -> Result<(), StagesEnded> {
-        if let Some(w) = self.offer_segmentation(&frame, intrinsics, received) {
-            w.queue.put_when_empty(w.stamp_ns, w.input);
-        }
-        self.track_only(frame, intrinsics)
+        stage_pool::tracking().block_on(self.feed_async(frame, intrinsics, received))
     }
 
-    /// [`Self::feed`] from a stage task.
+    /// One aligned frame, received (decoded) at `received`, to every stage.
     pub async fn feed_async(
         &self,
         frame: RgbdFrame,
@@ -185,16 +182,6 @@ impl StageInput {
     }
 
     /// A frame for localization alone (one stored earlier, whose map is not rebuilt).
-    pub fn track_only(&self, frame: RgbdFrame, intrinsics: &Intrinsics) -> Result<(), StagesEnded> {
-        match &self.localizer {
-            Some(tx) => tx
-                .blocking_send(localizer_input(frame, intrinsics, None))
-                .map_err(|_| StagesEnded),
-            None => Ok(()),
-        }
-    }
-
-    /// [`Self::track_only`] from a stage task.
     pub async fn track_only_async(
         &self,
         frame: RgbdFrame,
