@@ -10,6 +10,22 @@ use super::camera::Camera;
 
 pub type CvResult<T> = opencv::Result<T>;
 
+/// Keeps OpenCV's parallel loops on the calling thread's core. Its thread count is
+/// one process-wide setting (the TBB arena of Debian's build), and `setNumThreads`
+/// tears that arena down and builds it again without a lock, so two threads setting
+/// it at once, or one setting it while another tracker runs a parallel loop, race on
+/// it: one call at a time, and none once it is 1.
+pub fn opencv_on_one_thread() -> CvResult<()> {
+    static SETTING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = SETTING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if core::get_num_threads()? != 1 {
+        core::set_num_threads(1)?;
+    }
+    Ok(())
+}
+
 /// An ORB descriptor's 256 bits.
 pub type Descriptor = [u8; 32];
 

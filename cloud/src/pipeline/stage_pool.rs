@@ -39,7 +39,7 @@ static POOLS: OnceLock<Pools> = OnceLock::new();
 /// thread (seen in `solvePnPRansac`: one more thread for every pool thread that had
 /// tracked a frame). OpenMP's thread count is per thread, so it is set on each.
 fn one_core() {
-    if let Err(e) = opencv::core::set_num_threads(1) {
+    if let Err(e) = crate::localize::features::opencv_on_one_thread() {
         tracing::debug!(error = %e, "cannot keep OpenCV to one thread");
     }
     tch::set_num_threads(1);

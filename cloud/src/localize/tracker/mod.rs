@@ -169,9 +169,9 @@ fn renormalized(p: Isometry3<f64>) -> Isometry3<f64> {
 
 impl Tracker {
     pub fn new(cfg: TrackerConfig) -> CvResult<Self> {
-        // One core: OpenCV must not spread out (the stage pools set this on each of
-        // their threads too, `pipeline::stage_pool`).
-        opencv::core::set_num_threads(1)?;
+        // One core: OpenCV must not spread out (the stage pools see to it too,
+        // `pipeline::stage_pool`).
+        crate::localize::features::opencv_on_one_thread()?;
         Ok(Self {
             orb: OrbExtractor::new(cfg.orb_features)?,
             matcher: Matcher::new()?,
