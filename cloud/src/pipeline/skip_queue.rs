@@ -53,8 +53,10 @@ impl<T> State<T> {
 
 pub struct SkipQueue<T> {
     state: Mutex<State<T>>,
+    /// A frame arrived or the queue closed (for [`Self::take`]).
     ready: Condvar,
-    /// [`Self::ready`] for a feeder that is a stage task (it must not block a thread).
+    /// A frame was taken or the queue closed (for [`Self::put_when_empty`], a task: it
+    /// waits without holding its thread).
     room: tokio::sync::Notify,
     capacity: usize,
     /// Told when a frame arrives or the queue closes, after its lock is released: a
@@ -142,17 +144,7 @@ impl<T> SkipQueue<T> {
     /// Waits until nothing is waiting, then adds the frame: the caller goes at the
     /// stage's pace and nothing is skipped. A closed queue (its stage has ended) drops
     /// the frame at once, so a feeder never waits for a stage that is gone.
-    pub fn put_when_empty(&self, stamp_ns: u64, item: T) {
-        let mut s = self.lock();
-        while !s.waiting.is_empty() && !s.closed {
-            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
-        }
-        self.push_unless_closed(s, stamp_ns, item);
-    }
-
-    /// [`Self::put_when_empty`] for a feeder that is a task: it waits without
-    /// holding its thread.
-    pub async fn put_when_empty_async(&self, stamp_ns: u64, item: T) {
+    pub async fn put_when_empty(&self, stamp_ns: u64, item: T) {
         loop {
             // Registered before the check, so that a take in between is not missed.
             let room = self.room.notified();
@@ -263,7 +255,6 @@ impl<T> SkipQueue<T> {
         }
         let taken = s.waiting.pop_front().map(|w| (w.item, at));
         // A producer may be waiting for the queue to empty.
-        self.ready.notify_all();
         self.room.notify_waiters();
         taken
     }
@@ -345,14 +336,16 @@ mod tests {
                 got
             })
         };
+        // As an offline feeder waits: on a thread outside the stage pools.
+        let put = |s| crate::pipeline::stage_pool::tracking().block_on(q.put_when_empty(s, s));
         for s in 1..=5 {
-            q.put_when_empty(s, s);
+            put(s);
         }
-        q.put_when_empty(6, 6);
+        put(6);
         q.close();
         assert_eq!(taker.join().expect("taker"), vec![1, 2, 3, 4, 5, 6]);
         // The stage is gone: nothing waits for it, nothing piles up.
-        q.put_when_empty(7, 7);
+        put(7);
         assert_eq!(q.put(8, 8), 1);
         assert!(q.is_empty());
     }

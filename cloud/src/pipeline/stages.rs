@@ -146,7 +146,7 @@ impl StageInput {
         received: Instant,
     ) -> Result<(), StagesEnded> {
         if let Some(w) = self.offer_segmentation(&frame, intrinsics, received) {
-            w.queue.put_when_empty_async(w.stamp_ns, w.input).await;
+            w.queue.put_when_empty(w.stamp_ns, w.input).await;
         }
         self.track_only_async(frame, intrinsics).await
     }

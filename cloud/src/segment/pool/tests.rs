@@ -82,6 +82,11 @@ fn fixture_frame() -> (Arc<RgbdFrame>, semlink_proto::Intrinsics) {
     )
 }
 
+/// As an offline feeder puts a frame: waiting on a thread outside the stage pools.
+fn put_when_empty(queue: &SkipQueue<SegmentInput>, stamp_ns: u64, input: SegmentInput) {
+    crate::pipeline::stage_pool::tracking().block_on(queue.put_when_empty(stamp_ns, input));
+}
+
 fn join(
     pool: &SegmentationPool,
 ) -> (
@@ -108,7 +113,7 @@ fn one_thread_serves_every_run_in_turn_each_in_order() {
             let (queue, frame, k) = (Arc::clone(queue), Arc::clone(&frame), k.clone());
             std::thread::spawn(move || {
                 for i in 1..=5u64 {
-                    queue.put_when_empty(i, input(&frame, &k, r as u64 * 100 + i));
+                    put_when_empty(&queue, i, input(&frame, &k, r as u64 * 100 + i));
                 }
                 queue.close();
             })
@@ -142,7 +147,7 @@ fn a_run_nobody_reads_holds_up_no_other_run() {
         stuck.put(i, input(&frame, &k, i));
     }
     for i in 1..=3u64 {
-        queue.put_when_empty(i, input(&frame, &k, 1000 + i));
+        put_when_empty(&queue, i, input(&frame, &k, 1000 + i));
         // The timer exists only inside a runtime: made there.
         let wait = async { tokio::time::timeout(Duration::from_secs(10), scans.recv()).await };
         let scan = crate::pipeline::stage_pool::tracking()
@@ -169,7 +174,7 @@ fn a_run_whose_mapping_ended_leaves_and_its_queue_closes() {
     }
     // A closed queue drops a frame at once: its feeder never waits.
     assert_eq!(queue.put(2, input(&frame, &k, 2)), 1);
-    queue.put_when_empty(3, input(&frame, &k, 3));
+    put_when_empty(&queue, 3, input(&frame, &k, 3));
     while pool.runs() > 0 {
         assert!(Instant::now() < deadline, "the run never left");
         std::thread::sleep(Duration::from_millis(5));
