@@ -99,11 +99,6 @@ pub fn configure(threads: usize) -> CloudResult<()> {
     Ok(())
 }
 
-/// Threads per pool.
-pub fn threads() -> usize {
-    pools().threads
-}
-
 /// The ack path, localization, loop closing and local BA.
 pub fn tracking() -> &'static Handle {
     pools().tracking.handle()
