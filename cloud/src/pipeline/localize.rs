@@ -39,6 +39,8 @@ pub enum LocalizerEvent {
         keyframes: Vec<StampedPose>,
         lost: Vec<LostFrame>,
         loops_closed: usize,
+        /// Map points at the end.
+        map_points: usize,
     },
 }
 
@@ -218,6 +220,7 @@ async fn tracking_task(
             keyframes: tracker.keyframe_poses(),
             lost: tracker.lost_frames().to_vec(),
             loops_closed: tracker.loops_closed(),
+            map_points: tracker.map_point_count(),
         })
         .await;
 }

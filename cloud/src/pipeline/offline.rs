@@ -31,6 +31,8 @@ pub struct TrackReport {
     pub lost_frames: usize,
     pub lost: Vec<LostFrame>,
     pub keyframes: usize,
+    /// Map points at the end.
+    pub map_points: usize,
     pub loops_closed: usize,
     pub track_ms_median: f64,
     pub track_ms_p95: f64,
@@ -100,6 +102,7 @@ pub fn track_dump(
         keyframes,
         mut lost,
         loops_closed,
+        map_points,
     }) = finished
     else {
         return Err(CloudError::Internal(
@@ -138,6 +141,7 @@ pub fn track_dump(
         lost_frames: lost.len(),
         lost,
         keyframes: keyframes.len(),
+        map_points,
         loops_closed,
         track_ms_median: percentile(&times, 0.5),
         track_ms_p95: percentile(&times, 0.95),
@@ -178,7 +182,7 @@ impl PoseSink for TrackCollector {
 impl TrackReport {
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{} ({:?}): {} frames, {} tracked ({} depth only, {} relocalized), {} lost, {} keyframes, {} loops closed\n\
+            "{} ({:?}): {} frames, {} tracked ({} depth only, {} relocalized), {} lost, {} keyframes, {} map points, {} loops closed\n\
              tracking time per frame: median {:.1} ms, p95 {:.1} ms (one core)\n",
             self.dump,
             self.codec,
@@ -188,6 +192,7 @@ impl TrackReport {
             self.relocalized,
             self.lost_frames,
             self.keyframes,
+            self.map_points,
             self.loops_closed,
             self.track_ms_median,
             self.track_ms_p95

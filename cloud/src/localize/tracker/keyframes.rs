@@ -2,6 +2,8 @@
 //! points, its other keypoints with depth make new ones), the local BA window
 //! it starts, and taking the results of local BA and loop closing back.
 
+use std::sync::Arc;
+
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::local_ba::{BaJob, BaObservation, BaResult, WINDOW_KEYFRAMES};
@@ -72,7 +74,7 @@ impl Tracker {
                     camera: camera.clone(),
                     features,
                     points: data.points.clone(),
-                    surface: data.surface.clone(),
+                    surface: Arc::clone(&data.surface),
                     thumbnail: data.thumbnail.clone(),
                     odometry,
                     pose,

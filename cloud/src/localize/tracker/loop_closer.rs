@@ -5,6 +5,8 @@
 //! then every keyframe pose is optimized in its own copy of the pose graph
 //! and sent back as a [`LoopResult`].
 
+use std::sync::Arc;
+
 use nalgebra::{Isometry3, Point3};
 
 use super::estimate::pnp_verify;
@@ -21,7 +23,7 @@ pub struct LoopJob {
     pub(super) camera: Camera,
     pub(super) features: Features,
     pub(super) points: Vec<Option<Point3<f64>>>,
-    pub(super) surface: Surface,
+    pub(super) surface: Arc<Surface>,
     pub(super) thumbnail: Vec<f32>,
     /// From the keyframe it was tracked against (none for the first).
     pub(super) odometry: Option<Edge>,

@@ -92,7 +92,9 @@ struct Keyframe {
     points: Vec<Option<Point3<f64>>>,
     /// The map point each keypoint sees.
     point_ids: Vec<Option<usize>>,
-    surface: Surface,
+    /// Shared with loop closing's copy of the keyframe: at 160x120 points and
+    /// normals it is most of a keyframe's memory (1.2 MB).
+    surface: Arc<Surface>,
     thumbnail: Vec<f32>,
     /// PnP inliers of the first frame tracked against it.
     reference_inliers: usize,
@@ -145,7 +147,7 @@ struct FrameData {
     undistorted: Vec<Point2<f64>>,
     grid: KeypointGrid,
     points: Vec<Option<Point3<f64>>>,
-    surface: Surface,
+    surface: Arc<Surface>,
     thumbnail: Vec<f32>,
 }
 
@@ -197,6 +199,10 @@ impl Tracker {
 
     pub fn keyframe_count(&self) -> usize {
         self.keyframes.len()
+    }
+
+    pub fn map_point_count(&self) -> usize {
+        self.map.points.len()
     }
 
     pub fn loops_closed(&self) -> usize {
@@ -455,7 +461,12 @@ impl Tracker {
             undistorted,
             features,
             points,
-            surface: Surface::from_depth(camera, grid, &frame.depth, self.cfg.max_depth_m),
+            surface: Arc::new(Surface::from_depth(
+                camera,
+                grid,
+                &frame.depth,
+                self.cfg.max_depth_m,
+            )),
             thumbnail: thumbnail(&gray),
         })
     }
