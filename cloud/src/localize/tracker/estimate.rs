@@ -117,7 +117,9 @@ impl Tracker {
             .iter()
             .map(|k| k.point_ids.as_slice())
             .collect();
-        let local = self.map.local_keyframes(&refs, self.reference);
+        let local = self
+            .map
+            .local_keyframes(&refs, self.reference, &self.loop_links);
         let ids = self.map.seen_by(&refs, &local);
         let frame = FrameKeypoints {
             undistorted: &data.undistorted,

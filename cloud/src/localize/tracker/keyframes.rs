@@ -252,6 +252,7 @@ impl Tracker {
             }
         }
         self.loops += 1;
+        self.loop_links.push((result.from, result.to));
         tracing::info!(
             keyframe = result.to,
             with = result.from,

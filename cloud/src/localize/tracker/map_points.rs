@@ -83,19 +83,44 @@ impl MapPoints {
         v
     }
 
-    /// The local keyframes of `reference`, given every keyframe's point ids.
-    pub fn local_keyframes(&self, point_ids: &[&[Option<usize>]], reference: usize) -> Vec<usize> {
-        let mut out = vec![reference];
-        if let Some(ids) = point_ids.get(reference) {
-            out.extend(
-                self.covisible(ids, reference)
+    /// The local keyframes of `reference`, given every keyframe's point ids and
+    /// the loops closed (`(old, new)` keyframe pairs): a keyframe a loop joined to
+    /// one of them brings itself and its covisible keyframes in. A loop closure
+    /// corrects poses but shares no points between the two ends (ORB-SLAM fuses
+    /// them); without this the frames after a revisit kept tracking against the
+    /// newest keyframes' own points and made a new keyframe for every old one
+    /// (7-Scenes played 3 times over, JPEG: 72 keyframes every pass).
+    pub fn local_keyframes(
+        &self,
+        point_ids: &[&[Option<usize>]],
+        reference: usize,
+        loops: &[(usize, usize)],
+    ) -> Vec<usize> {
+        let covisible = |kf: usize| {
+            point_ids.get(kf).map_or_else(Vec::new, |ids| {
+                self.covisible(ids, kf)
                     .into_iter()
                     .take(COVISIBLE_KEYFRAMES)
-                    .map(|(kf, _)| kf),
-            );
-        }
+                    .map(|(k, _)| k)
+                    .collect()
+            })
+        };
+        let mut out = vec![reference];
+        out.extend(covisible(reference));
         let n = point_ids.len();
         out.extend(n.saturating_sub(NEWEST_KEYFRAMES)..n);
+        let mut joined = Vec::new();
+        for &(old, new) in loops {
+            for (a, b) in [(old, new), (new, old)] {
+                if out.contains(&a) && !out.contains(&b) && !joined.contains(&b) && b < n {
+                    joined.push(b);
+                }
+            }
+        }
+        for kf in joined {
+            out.push(kf);
+            out.extend(covisible(kf));
+        }
         out.sort_unstable();
         out.dedup();
         out
@@ -120,5 +145,55 @@ impl MapPoints {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` keyframes along a path, each sharing 10 points with the next: keyframe
+    /// `k` sees points `10k..10k+20`.
+    fn path(n: usize) -> (MapPoints, Vec<Vec<Option<usize>>>) {
+        let mut map = MapPoints::default();
+        for _ in 0..10 * (n + 1) {
+            map.add(MapPoint {
+                position: Point3::origin(),
+                descriptors: Vec::new(),
+                level: 0,
+                anchor: 0,
+                observations: Vec::new(),
+            });
+        }
+        let mut ids = Vec::new();
+        for kf in 0..n {
+            let seen: Vec<Option<usize>> = (10 * kf..10 * kf + 20).map(Some).collect();
+            for (k, id) in seen.iter().enumerate() {
+                map.points[id.expect("id")].observations.push((kf, k));
+            }
+            ids.push(seen);
+        }
+        (map, ids)
+    }
+
+    #[test]
+    fn a_closed_loop_brings_the_old_keyframes_into_the_local_map() {
+        let (map, ids) = path(20);
+        let refs: Vec<&[Option<usize>]> = ids.iter().map(Vec::as_slice).collect();
+        // Without a loop: the reference, its covisible neighbours, the 3 newest.
+        assert_eq!(map.local_keyframes(&refs, 19, &[]), vec![17, 18, 19]);
+        // Keyframe 19 closed a loop with keyframe 2: 2 and its neighbours join,
+        // so the next frames match the old points instead of making new ones.
+        assert_eq!(
+            map.local_keyframes(&refs, 19, &[(2, 19)]),
+            vec![1, 2, 3, 17, 18, 19]
+        );
+        // Seen from the old end too.
+        assert_eq!(
+            map.local_keyframes(&refs, 2, &[(2, 12)]),
+            vec![1, 2, 3, 11, 12, 13, 17, 18, 19]
+        );
+        // A loop between two keyframes that are not local adds nothing.
+        assert_eq!(map.local_keyframes(&refs, 19, &[(0, 9)]), vec![17, 18, 19]);
     }
 }

@@ -136,6 +136,8 @@ pub struct Tracker {
     frames: Vec<FrameRecord>,
     lost: Vec<LostFrame>,
     loops: usize,
+    /// `(old, new)` keyframes of each loop closed: the local map joins them.
+    loop_links: Vec<(usize, usize)>,
 }
 
 /// Fewer ORB features than this make a poor keyframe.
@@ -190,6 +192,7 @@ impl Tracker {
             frames: Vec::new(),
             lost: Vec::new(),
             loops: 0,
+            loop_links: Vec::new(),
         })
     }
 
