@@ -154,7 +154,7 @@ impl Tracker {
                 .collect(),
             observations,
             newest: n - 1,
-            loops: self.loops,
+            loops: self.loops_closed(),
         })
     }
 
@@ -165,7 +165,7 @@ impl Tracker {
         let Some(old_newest) = self.keyframes.get(result.newest).map(|k| k.pose) else {
             return;
         };
-        if result.loops != self.loops {
+        if result.loops != self.loops_closed() {
             tracing::debug!(
                 newest = result.newest,
                 "local BA result dropped: a loop closed since its window was taken"
@@ -251,7 +251,6 @@ impl Tracker {
                 point.position = moved;
             }
         }
-        self.loops += 1;
         self.loop_links.push((result.from, result.to));
         tracing::info!(
             keyframe = result.to,

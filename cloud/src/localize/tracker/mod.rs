@@ -135,8 +135,8 @@ pub struct Tracker {
     was_lost: bool,
     frames: Vec<FrameRecord>,
     lost: Vec<LostFrame>,
-    loops: usize,
-    /// `(old, new)` keyframes of each loop closed: the local map joins them.
+    /// `(old, new)` keyframes of each loop closed (their count is the loops
+    /// closed): the local map joins them.
     loop_links: Vec<(usize, usize)>,
 }
 
@@ -191,7 +191,6 @@ impl Tracker {
             was_lost: false,
             frames: Vec::new(),
             lost: Vec::new(),
-            loops: 0,
             loop_links: Vec::new(),
         })
     }
@@ -209,7 +208,7 @@ impl Tracker {
     }
 
     pub fn loops_closed(&self) -> usize {
-        self.loops
+        self.loop_links.len()
     }
 
     /// Camera-to-world keyframe poses (after the last optimization).
