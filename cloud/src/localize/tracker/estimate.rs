@@ -6,10 +6,10 @@
 use nalgebra::{Isometry3, Point2, Point3};
 
 use super::guided_match::{match_by_projection, FrameKeypoints};
-use super::pose_refine::{refine_pose, PoseObservation};
+use super::pose_refine::{refine_from_prediction, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
-use crate::localize::features::{pnp_ransac, Features, Matcher};
+use crate::localize::features::{pnp_ransac, Features, Matcher, PnpResult};
 use crate::localize::icp;
 
 /// How far the pose found in the local map may be from the motion model's
@@ -102,8 +102,10 @@ impl Tracker {
     }
 
     /// Matches the local map's points by projection around `predicted`, then
-    /// PnP RANSAC on those matches: a window lets wrong matches through, and
-    /// RANSAC keeps the consensus.
+    /// motion-only BA from the prediction (ORB-SLAM's TrackWithMotionModel). A
+    /// window lets wrong matches through: when under half of the matches agree
+    /// with that pose, another consensus could be larger, and PnP RANSAC on the
+    /// matches gives the starting pose instead.
     fn track_local_map(
         &self,
         camera: &Camera,
@@ -146,15 +148,6 @@ impl Tracker {
         if found.len() < self.cfg.min_inliers {
             return None;
         }
-        let object: Vec<Point3<f64>> = found
-            .iter()
-            .map(|&(id, _)| self.map.points[id].position)
-            .collect();
-        let image: Vec<Point2<f64>> = found
-            .iter()
-            .map(|&(_, k)| data.features.keypoints[k])
-            .collect();
-        let ransac = pnp_ransac(camera, &object, &image).ok()??;
         let (world, matches) = if self.cfg.motion_only_ba {
             let observations: Vec<PoseObservation> = found
                 .iter()
@@ -168,11 +161,12 @@ impl Tracker {
                     level: data.features.levels[k],
                 })
                 .collect();
-            let (camera_from_world, inlier) = refine_pose(
+            let (camera_from_world, inlier) = refine_from_prediction(
                 &cam,
-                ransac.cur_from_ref,
+                predicted.inverse(),
                 &observations,
                 self.cfg.min_inliers,
+                || Some(self.pnp_on_matches(camera, data, &found)?.cur_from_ref),
             )?;
             let matches = found
                 .iter()
@@ -182,6 +176,7 @@ impl Tracker {
                 .collect();
             (camera_from_world.inverse(), matches)
         } else {
+            let ransac = self.pnp_on_matches(camera, data, &found)?;
             let matches: Vec<(usize, usize)> =
                 ransac.inlier_indices.iter().map(|&i| found[i]).collect();
             (ransac.cur_from_ref.inverse(), matches)
@@ -199,6 +194,26 @@ impl Tracker {
             world_from_camera: world,
             matches,
         })
+    }
+
+    /// PnP RANSAC on `(map point, keypoint)` matches, in undistorted pixels
+    /// (the projection of each RANSAC round is then a pinhole's).
+    fn pnp_on_matches(
+        &self,
+        camera: &Camera,
+        data: &FrameData,
+        found: &[(usize, usize)],
+    ) -> Option<PnpResult> {
+        let object: Vec<Point3<f64>> = found
+            .iter()
+            .map(|&(id, _)| self.map.points[id].position)
+            .collect();
+        let image: Vec<Point2<f64>> = found.iter().map(|&(_, k)| data.undistorted[k]).collect();
+        let pinhole = Camera {
+            dist: [0.0; 5],
+            ..camera.clone()
+        };
+        pnp_ransac(&pinhole, &object, &image).ok()?
     }
 
     /// PnP on ORB matches against keyframe `key`, optionally refined by ICP:

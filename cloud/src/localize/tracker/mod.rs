@@ -386,11 +386,13 @@ impl Tracker {
             keyframe: record_kf,
             relative: record_rel,
         });
+        let ms = started.elapsed().as_secs_f64() * 1e3;
         tracing::debug!(
             frame = self.frames.len() - 1,
             ?state,
             inliers,
             reference,
+            ms,
             "tracked"
         );
         TrackOutput {
@@ -402,7 +404,7 @@ impl Tracker {
             keyframe,
             anchor: Some((record_kf, record_rel)),
             loop_closed: false,
-            ms: started.elapsed().as_secs_f64() * 1e3,
+            ms,
         }
     }
 

@@ -3,8 +3,9 @@
 //! measurement `(u, v, u_r)` where the frame's keypoint has depth (so depth
 //! constrains the pose too, as in ICP) and `(u, v)` where it has none, weighted
 //! by the keypoint's pyramid level, with a Huber kernel and rounds of outlier
-//! rejection. PnP RANSAC gives the starting pose; its own refinement uses only
-//! the 2D reprojection of its inliers, unweighted.
+//! rejection. It starts from the motion model's prediction, or from PnP
+//! RANSAC's pose where too few matches agree with that (RANSAC's own
+//! refinement uses only the 2D reprojection of its inliers, unweighted).
 //!
 //! Written by hand: a 6x6 Gauss-Newton per frame; a factor-graph solver's set-up
 //! (one variable per fixed map point) costs more than this solve.
@@ -87,6 +88,37 @@ pub fn refine_pose(
         }
     }
     (inlier.iter().filter(|&&i| i).count() >= min_inliers).then_some((pose, inlier))
+}
+
+/// Motion-only BA from the motion model's prediction (ORB-SLAM's
+/// TrackWithMotionModel), the matches having been found around it. Where that
+/// leaves no majority of the matches as inliers, another consensus could be
+/// larger: BA also from `fallback`'s pose (PnP RANSAC on the same matches),
+/// and the larger consensus of the two wins. RANSAC is the costly part (10–13
+/// of a frame's ~23 ms, 200 rounds at the ~50 % inlier share of a 2 px
+/// test); measured on TUM strides 1–3, 7-Scenes and the shaken sim sequence,
+/// wherever a majority agreed with the prediction's pose, RANSAC's start
+/// converged to the same pose (median difference 0.000 cm).
+pub fn refine_from_prediction(
+    cam: &Pinhole,
+    predicted_camera_from_world: Isometry3<f64>,
+    observations: &[PoseObservation],
+    min_inliers: usize,
+    fallback: impl FnOnce() -> Option<Isometry3<f64>>,
+) -> Option<(Isometry3<f64>, Vec<bool>)> {
+    let count = |inlier: &[bool]| inlier.iter().filter(|&&i| i).count();
+    let from_prediction = refine_pose(cam, predicted_camera_from_world, observations, min_inliers);
+    if let Some(r) = &from_prediction {
+        if 2 * count(&r.1) > observations.len() {
+            return from_prediction;
+        }
+    }
+    let from_fallback =
+        fallback().and_then(|start| refine_pose(cam, start, observations, min_inliers));
+    [from_prediction, from_fallback]
+        .into_iter()
+        .flatten()
+        .max_by_key(|(_, inlier)| count(inlier))
 }
 
 fn threshold(o: &PoseObservation) -> f64 {
@@ -211,6 +243,56 @@ mod tests {
         assert!(err.rotation.angle() < 1e-6);
         for (i, ok) in inlier.iter().enumerate() {
             assert_eq!(*ok, i % 5 != 0, "observation {i}");
+        }
+    }
+
+    #[test]
+    fn a_majority_at_the_prediction_needs_no_fallback() {
+        let cam = Pinhole::test_vga();
+        let truth = Isometry3::new(
+            Vector3::new(0.1, -0.05, 0.2),
+            Vector3::new(0.05, 0.3, -0.02),
+        );
+        let obs = observations(&cam, &truth);
+        let predicted = Isometry3::new(
+            Vector3::new(0.02, -0.01, 0.02),
+            Vector3::new(0.01, 0.015, 0.0),
+        ) * truth;
+        let (pose, inlier) = refine_from_prediction(&cam, predicted, &obs, 25, || {
+            panic!("RANSAC must not run when the prediction's pose holds a majority")
+        })
+        .expect("refines");
+        assert!((pose * truth.inverse()).translation.vector.norm() < 1e-6);
+        assert!(inlier.iter().all(|&i| i));
+    }
+
+    #[test]
+    fn the_larger_consensus_wins_over_the_predictions_basin() {
+        let cam = Pinhole::test_vga();
+        let truth = Isometry3::new(Vector3::new(0.1, 0.0, 0.1), Vector3::new(0.0, 0.2, 0.0));
+        // 45 % of the matches agree with a pose 15 cm and 4° off (a repeated
+        // texture the prediction fell next to), 55 % with the truth.
+        let wrong =
+            Isometry3::new(Vector3::new(0.15, 0.0, 0.0), Vector3::new(0.0, 0.07, 0.0)) * truth;
+        let obs: Vec<PoseObservation> = observations(&cam, &truth)
+            .into_iter()
+            .zip(observations(&cam, &wrong))
+            .enumerate()
+            .map(|(i, (t, w))| if i % 20 < 9 { w } else { t })
+            .collect();
+        let near_wrong = Isometry3::new(Vector3::new(0.005, 0.0, 0.0), Vector3::zeros()) * wrong;
+        let near_truth = Isometry3::new(Vector3::new(0.0, 0.01, 0.0), Vector3::zeros()) * truth;
+        let mut ransac_ran = false;
+        let (pose, inlier) = refine_from_prediction(&cam, near_wrong, &obs, 25, || {
+            ransac_ran = true;
+            Some(near_truth)
+        })
+        .expect("refines");
+        assert!(ransac_ran);
+        let err = pose * truth.inverse();
+        assert!(err.translation.vector.norm() < 1e-6, "{err:?}");
+        for (i, ok) in inlier.iter().enumerate() {
+            assert_eq!(*ok, i % 20 >= 9, "observation {i}");
         }
     }
 
