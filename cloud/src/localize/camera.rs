@@ -73,6 +73,15 @@ impl Camera {
         (x, y)
     }
 
+    /// The same camera without lens distortion: the camera of
+    /// [`Camera::undistort_pixel`]'s pixels.
+    pub fn without_distortion(&self) -> Camera {
+        Camera {
+            dist: [0.0; 5],
+            ..self.clone()
+        }
+    }
+
     /// Distorted pixel → the pixel an undistorted pinhole camera with the same
     /// `fx fy cx cy` sees it at ([`Pinhole`]'s image).
     pub fn undistort_pixel(&self, p: &Point2<f64>) -> Point2<f64> {

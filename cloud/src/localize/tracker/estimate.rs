@@ -209,11 +209,7 @@ impl Tracker {
             .map(|&(id, _)| self.map.points[id].position)
             .collect();
         let image: Vec<Point2<f64>> = found.iter().map(|&(_, k)| data.undistorted[k]).collect();
-        let pinhole = Camera {
-            dist: [0.0; 5],
-            ..camera.clone()
-        };
-        pnp_ransac(&pinhole, &object, &image).ok()?
+        pnp_ransac(&camera.without_distortion(), &object, &image).ok()?
     }
 
     /// PnP on ORB matches against keyframe `key`, optionally refined by ICP:
@@ -233,8 +229,10 @@ impl Tracker {
             .pnp_against(camera, key, data)
             .filter(|(p, inliers)| plausible(p) && *inliers >= self.cfg.min_inliers)?;
         let initial = cur_from_ref.inverse();
+        if !self.cfg.icp_refine {
+            return Some((initial, inliers));
+        }
         let refined = icp::align(camera, &key.surface, &data.surface, initial, 8)
-            .filter(|_| self.cfg.icp_refine)
             .filter(|r| {
                 let d = r.pose.inverse() * initial;
                 r.rmse_m < 0.03
@@ -265,10 +263,11 @@ impl Tracker {
     ) -> Option<(Isometry3<f64>, usize)> {
         pnp_verify(
             &self.matcher,
-            camera,
+            &camera.without_distortion(),
             &key.features,
             &key.points,
             &data.features,
+            &data.undistorted,
         )
         .map(|(pose, inliers, _)| (pose, inliers))
     }
@@ -276,20 +275,23 @@ impl Tracker {
 
 /// PnP of a frame's keypoints against a keyframe's 3D points:
 /// `(current from keyframe, inliers, descriptor matches with a 3D point)`.
+/// `pixels` are the frame's keypoints as `camera` sees them (undistorted
+/// with [`Camera::without_distortion`]: RANSAC's rounds project faster).
 pub(super) fn pnp_verify(
     matcher: &Matcher,
     camera: &Camera,
     key_features: &Features,
     key_points: &[Option<Point3<f64>>],
     features: &Features,
+    pixels: &[Point2<f64>],
 ) -> Option<(Isometry3<f64>, usize, usize)> {
     let matches = matcher.match_ratio(features, key_features, 0.8).ok()?;
     let mut object = Vec::with_capacity(matches.len());
     let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
     for (q, t) in matches {
-        if let Some(p) = key_points.get(t).copied().flatten() {
+        if let (Some(p), Some(&px)) = (key_points.get(t).copied().flatten(), pixels.get(q)) {
             object.push(p);
-            image.push(features.keypoints[q]);
+            image.push(px);
         }
     }
     // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last

@@ -224,6 +224,7 @@ impl LoopCloser {
                 &old.features,
                 &old.points,
                 &new.features,
+                &new.features.keypoints,
             ) else {
                 continue;
             };
