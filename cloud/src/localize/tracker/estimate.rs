@@ -1,7 +1,8 @@
-//! Where the frame is: PnP against the reference keyframe first; when its
-//! descriptor matches fail (fast rotation, blur), the motion model's
-//! prediction and the local map matched by projection; depth alone (ICP)
-//! when colour fails; relocalization when everything fails.
+//! Where the frame is: the local map matched by projection around the motion
+//! model's prediction first; when that fails (the motion changed), PnP on
+//! descriptor matches against the reference keyframe (first with
+//! `--keyframe-first`); depth alone (ICP) when colour fails; relocalization
+//! when everything fails.
 
 use nalgebra::{Isometry3, Point2, Point3};
 
