@@ -87,7 +87,11 @@ pub fn refine_pose(
             });
         }
     }
-    (inlier.iter().filter(|&&i| i).count() >= min_inliers).then_some((pose, inlier))
+    (inlier_count(&inlier) >= min_inliers).then_some((pose, inlier))
+}
+
+fn inlier_count(inlier: &[bool]) -> usize {
+    inlier.iter().filter(|&&i| i).count()
 }
 
 /// Motion-only BA from the motion model's prediction (ORB-SLAM's
@@ -106,10 +110,9 @@ pub fn refine_from_prediction(
     min_inliers: usize,
     fallback: impl FnOnce() -> Option<Isometry3<f64>>,
 ) -> Option<(Isometry3<f64>, Vec<bool>)> {
-    let count = |inlier: &[bool]| inlier.iter().filter(|&&i| i).count();
     let from_prediction = refine_pose(cam, predicted_camera_from_world, observations, min_inliers);
     if let Some(r) = &from_prediction {
-        if 2 * count(&r.1) > observations.len() {
+        if 2 * inlier_count(&r.1) > observations.len() {
             return from_prediction;
         }
     }
@@ -118,7 +121,7 @@ pub fn refine_from_prediction(
     [from_prediction, from_fallback]
         .into_iter()
         .flatten()
-        .max_by_key(|(_, inlier)| count(inlier))
+        .max_by_key(|(_, inlier)| inlier_count(inlier))
 }
 
 fn threshold(o: &PoseObservation) -> f64 {
