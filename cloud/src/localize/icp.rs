@@ -9,6 +9,18 @@ use semlink_rgbd::DepthImage;
 
 use super::camera::{Camera, UndistortGrid, STEP};
 
+/// A normal is the cross product of the points this many grid cells either
+/// side (central differences, 16 px across at STEP 4). Neighbouring cells are
+/// too close for Kinect-like depth: 4 px apart at 2.5 m is 1.9 cm laterally,
+/// about one step of its disparity quantisation, so their normals mostly face
+/// the camera whatever the surface does, and point-to-plane ICP slid along walls
+/// (a `semlink-sim` sequence facing walls and a person: 98 cm ATE, 2.1 with
+/// these normals and the motion model's prediction as ICP's start).
+pub const NORMAL_RADIUS_CELLS: u32 = 2;
+/// How far (relative to its depth) a point may lie off the midpoint of its
+/// neighbours and still be on a plane: Kinect-like noise is ~1.4 cm at 3 m.
+const CREASE_REL: f64 = 0.02;
+
 /// An organised vertex + normal map of one depth image, on the STEP grid.
 #[derive(Clone)]
 pub struct Surface {
@@ -38,17 +50,45 @@ impl Surface {
             }
         }
         let at = |c: u32, r: u32| points[(r * cols + c) as usize];
+        // Depth discontinuities make no plane: each cell's step along the span
+        // within 5 % of its depth (a floor seen at a grazing angle changes
+        // depth fast, but steadily).
+        let smooth = |cells: &mut dyn Iterator<Item = (u32, u32)>| {
+            let mut last: Option<Point3<f64>> = None;
+            for (c, r) in cells {
+                let q = at(c, r)?;
+                if last.is_some_and(|l| (q.z - l.z).abs() > 0.05 * l.z) {
+                    return None;
+                }
+                last = Some(q);
+            }
+            last
+        };
+        let radius = NORMAL_RADIUS_CELLS;
         let mut normals = vec![None; points.len()];
-        for r in 0..rows.saturating_sub(1) {
-            for c in 0..cols.saturating_sub(1) {
-                let (Some(p), Some(px), Some(py)) = (at(c, r), at(c + 1, r), at(c, r + 1)) else {
+        for r in radius..rows.saturating_sub(radius) {
+            for c in radius..cols.saturating_sub(radius) {
+                let Some(p) = at(c, r) else {
                     continue;
                 };
-                // Depth discontinuities make no plane.
-                if (px.z - p.z).abs() > 0.05 * p.z || (py.z - p.z).abs() > 0.05 * p.z {
+                let (Some(left), Some(right), Some(up), Some(down)) = (
+                    smooth(&mut (0..=radius).map(|k| (c - k, r))),
+                    smooth(&mut (0..=radius).map(|k| (c + k, r))),
+                    smooth(&mut (0..=radius).map(|k| (c, r - k))),
+                    smooth(&mut (0..=radius).map(|k| (c, r + k))),
+                ) else {
+                    continue;
+                };
+                // A crease (floor meeting wall) is no plane either: its point
+                // lies off the midpoints of its neighbours, and the normal across
+                // it would be the two planes' average.
+                let bend = CREASE_REL * p.z;
+                if (p - left.lerp(&right, 0.5)).norm() > bend
+                    || (p - up.lerp(&down, 0.5)).norm() > bend
+                {
                     continue;
                 }
-                let n = (px - p).cross(&(py - p));
+                let n = (right - left).cross(&(down - up));
                 let len = n.norm();
                 if len > 0.0 {
                     let n = n / len;
@@ -186,14 +226,9 @@ mod tests {
 
     #[test]
     fn recovers_a_small_motion_between_two_views() {
-        let cam = Camera::new(&Intrinsics::tum_freiburg1(), 320, 240);
-        let cam = Camera {
-            fx: cam.fx / 2.0,
-            fy: cam.fy / 2.0,
-            cx: cam.cx / 2.0,
-            cy: cam.cy / 2.0,
-            ..cam
-        };
+        // The frames' own size: at 320x240 the floor is 7 grid rows, and
+        // normals spanning NORMAL_RADIUS_CELLS either side leave it 3.
+        let cam = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480);
         let a = Isometry3::identity();
         let b = Isometry3::new(
             Vector3::new(0.03, -0.02, 0.04),
@@ -207,5 +242,39 @@ mod tests {
         let err = res.pose.inverse() * b;
         assert!(err.translation.vector.norm() < 2e-3, "{:?}", res.pose);
         assert!(err.rotation.angle() < 2e-3, "{:?}", res.pose);
+    }
+
+    /// Depth as a Kinect v1 reports it: disparity quantised to 1/8 pixel
+    /// (`semlink-sim`'s model), so that an oblique wall at 2-3 m is a staircase
+    /// of ~2 cm steps.
+    fn kinect_quantised(z: f64) -> f64 {
+        let bf8 = 0.075 * 580.0 * 8.0;
+        bf8 / (bf8 / z).round()
+    }
+
+    #[test]
+    fn normals_of_a_quantised_oblique_wall_follow_the_wall() {
+        let cam = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480);
+        // The wall z = 2.5 + 0.6 x, turned 31 degrees away from the camera.
+        let truth = Vector3::new(0.6, 0.0, -1.0).normalize();
+        let depth = DepthImage::from_fn(cam.width, cam.height, |u, v| {
+            let (x, _) = cam.undistort_normalized(f64::from(u), f64::from(v));
+            let z = 2.5 / (1.0 - 0.6 * x);
+            image::Luma([(kinect_quantised(z) * cam.depth_scale) as u16])
+        });
+        let grid = UndistortGrid::new(&cam);
+        let surface = Surface::from_depth(&cam, &grid, &depth, 8.0);
+        let mut errors: Vec<f64> = surface
+            .normals
+            .iter()
+            .flatten()
+            .map(|n| n.dot(&truth).abs().min(1.0).acos().to_degrees())
+            .collect();
+        assert!(errors.len() > 10_000, "{} normals", errors.len());
+        errors.sort_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        // Normals from neighbouring cells (before): median 16.6 degrees, the
+        // staircase's treads facing the camera; these: 5.0.
+        assert!(median < 10.0, "median normal error {median:.1} degrees");
     }
 }

@@ -82,7 +82,8 @@ impl Tracker {
                 return Some(t);
             }
         }
-        if let Some((relative, inliers)) = self.depth_only(camera, reference, data) {
+        let initial = reference.pose.inverse() * predicted;
+        if let Some((relative, inliers)) = self.depth_only(camera, reference, data, initial) {
             let world = reference.pose * relative;
             return Some(in_local_map(world, inliers, TrackState::TrackedDepthOnly));
         }
@@ -244,14 +245,16 @@ impl Tracker {
         Some((refined, inliers))
     }
 
-    /// ICP alone from the last motion, when colour gives too little.
+    /// ICP alone from `initial` (keyframe from camera: the motion model's
+    /// prediction), when colour gives too little.
     fn depth_only(
         &self,
         camera: &Camera,
         key: &Keyframe,
         data: &FrameData,
+        initial: Isometry3<f64>,
     ) -> Option<(Isometry3<f64>, usize)> {
-        let r = icp::align(camera, &key.surface, &data.surface, self.last_relative, 15)?;
+        let r = icp::align(camera, &key.surface, &data.surface, initial, 15)?;
         let enough = r.inliers * 3 >= data.surface.points.iter().filter(|p| p.is_some()).count();
         (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers))
     }
