@@ -124,6 +124,21 @@ pub struct IcpResult {
     pub pose: Isometry3<f64>,
     pub inliers: usize,
     pub rmse_m: f64,
+    /// How well the worst-observed direction of the pose is fixed by the
+    /// surfaces: the smallest eigenvalue of the last step's information per
+    /// point, rotations in units of the scene's mean depth (1 for a plane
+    /// facing the camera, along its normal). A bare wall leaves its in-plane
+    /// translations and the turn about its normal near 0: ICP then slides.
+    pub min_information: f64,
+}
+
+/// The smallest eigenvalue of `h` per point, its rotation block scaled by
+/// the mean depth so that turning and moving compare on one scale.
+fn min_information(h: &Matrix6<f64>, n: usize, mean_depth: f64) -> f64 {
+    let d = mean_depth.max(0.1);
+    let s = Matrix6::from_diagonal(&Vector6::new(1.0, 1.0, 1.0, 1.0 / d, 1.0 / d, 1.0 / d));
+    let scaled = s * h * s / n.max(1) as f64;
+    scaled.symmetric_eigenvalues().min()
 }
 
 fn exp_se3(xi: &Vector6<f64>) -> Isometry3<f64> {
@@ -149,6 +164,7 @@ pub fn align(
         let mut g = Vector6::<f64>::zeros();
         let mut n_used = 0usize;
         let mut sq = 0.0;
+        let mut depth_sum = 0.0;
         for (p, n_mov) in moving.points.iter().zip(&moving.normals) {
             let (Some(p), Some(_)) = (p, n_mov) else {
                 continue;
@@ -173,6 +189,7 @@ pub fn align(
             g += w * j * e;
             n_used += 1;
             sq += e * e;
+            depth_sum += q.z;
         }
         if n_used < 100 {
             return None;
@@ -183,6 +200,7 @@ pub fn align(
             pose,
             inliers: n_used,
             rmse_m: (sq / n_used as f64).sqrt(),
+            min_information: min_information(&h, n_used, depth_sum / n_used as f64),
         });
         max_dist = (max_dist * 0.6).max(0.02);
         if step.norm() < 1e-6 {
@@ -199,14 +217,19 @@ mod tests {
 
     /// A synthetic depth image: a floor, a wall and a box, seen from `pose`.
     fn render(cam: &Camera, pose: &Isometry3<f64>) -> DepthImage {
+        // Planes: z = 3 (wall), y = 1 (floor), x = -0.8 (side wall).
+        render_planes(cam, pose, &[(2, 3.0), (1, 1.0), (0, -0.8)])
+    }
+
+    /// Depth of axis-aligned planes `(axis, offset)` seen from `pose`.
+    fn render_planes(cam: &Camera, pose: &Isometry3<f64>, planes: &[(usize, f64)]) -> DepthImage {
         let inv = pose.inverse();
         DepthImage::from_fn(cam.width, cam.height, |u, v| {
             let (x, y) = cam.undistort_normalized(f64::from(u), f64::from(v));
             let dir = pose.rotation * Vector3::new(x, y, 1.0);
             let o = pose.translation.vector;
-            // Planes: z = 3 (wall), y = 1 (floor), x = -0.8 (side wall).
             let mut best = f64::INFINITY;
-            for (axis, d) in [(2usize, 3.0), (1, 1.0), (0, -0.8)] {
+            for &(axis, d) in planes {
                 if dir[axis].abs() > 1e-9 {
                     let t = (d - o[axis]) / dir[axis];
                     if t > 0.0 {
@@ -276,5 +299,38 @@ mod tests {
         // Normals from neighbouring cells (before): median 16.6 degrees, the
         // staircase's treads facing the camera; these: 5.0.
         assert!(median < 10.0, "median normal error {median:.1} degrees");
+    }
+
+    #[test]
+    fn a_bare_wall_leaves_directions_free_and_a_corner_does_not() {
+        let cam = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480);
+        let grid = UndistortGrid::new(&cam);
+        // Turned towards the side wall, so that the wall is oblique and its
+        // quantised depth a staircase.
+        let a = Isometry3::new(Vector3::zeros(), Vector3::new(0.0, -0.4, 0.0));
+        let b = a * Isometry3::new(Vector3::new(0.01, 0.0, 0.01), Vector3::new(0.0, 0.01, 0.0));
+        // Kinect-quantised, as a sensor gives it (an exact plane makes the
+        // normal equations singular, and ICP refuses it outright).
+        let surface = |pose: &Isometry3<f64>, planes: &[(usize, f64)]| {
+            let mut depth = render_planes(&cam, pose, planes);
+            for px in depth.pixels_mut() {
+                let z = f64::from(px.0[0]) / cam.depth_scale;
+                if z > 0.0 {
+                    px.0[0] = (kinect_quantised(z) * cam.depth_scale) as u16;
+                }
+            }
+            Surface::from_depth(&cam, &grid, &depth, 8.0)
+        };
+        let info = |planes: &[(usize, f64)]| {
+            let ra = surface(&a, planes);
+            let rb = surface(&b, planes);
+            align(&cam, &ra, &rb, Isometry3::identity(), 10)
+                .expect("fits")
+                .min_information
+        };
+        let wall = info(&[(2, 3.0)]);
+        let corner = info(&[(2, 3.0), (1, 1.0), (0, -0.8)]);
+        assert!(wall < 1e-3, "a plane fixes 3 of the 6 directions: {wall}");
+        assert!(corner > 0.005, "three planes fix all six: {corner}");
     }
 }

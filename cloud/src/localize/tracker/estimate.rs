@@ -11,11 +11,19 @@ use super::pose_refine::{refine_from_prediction, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
 use crate::localize::features::{pnp_ransac, Features, Matcher, PnpResult};
-use crate::localize::icp;
+use crate::localize::icp::{self, Surface};
 
 /// How far the pose found in the local map may be from the motion model's
 /// prediction `(m, deg)`: beyond it, a wrong basin RANSAC happened to support.
 const MOTION_MODEL_JUMP: (f64, f64) = (0.10, 10.0);
+/// Depth-only tracking against the last frame (not the keyframe) needs the
+/// surfaces to fix every direction of the pose at least this well
+/// ([`icp::IcpResult::min_information`]). Measured on `semlink-sim` (900-frame
+/// shaken sequences, seeds 3 and 5, which got lost for good without the last
+/// frame: 335 and 128 frames; seed 6, facing bare walls, where without a floor
+/// frame-to-frame ICP slid 1.5 m): at 0.003 seed 6 101 cm ATE, at 0.005 7.5 cm
+/// and none of seeds 3 and 5 lost, at 0.008 seed 5 lost 128 again.
+const LAST_FRAME_MIN_INFORMATION: f64 = 0.005;
 /// Farther keypoints count as mono in motion-only BA: their depth is too noisy
 /// for a stereo term (ORB-SLAM's `ThDepth`, 40 virtual baselines, 3.2 m).
 const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
@@ -83,9 +91,23 @@ impl Tracker {
             }
         }
         let initial = reference.pose.inverse() * predicted;
-        if let Some((relative, inliers)) = self.depth_only(camera, reference, data, initial) {
+        if let Some((relative, inliers)) =
+            self.depth_only(camera, &reference.surface, data, initial, 0.0)
+        {
             let world = reference.pose * relative;
             return Some(in_local_map(world, inliers, TrackState::TrackedDepthOnly));
+        }
+        // A fast turn leaves too little of the keyframe's view in the frame;
+        // the last frame's is nearer, but chaining frame to frame drifts where
+        // the surfaces leave a direction free, so only well-posed ones count.
+        if let Some(last) = &self.last_surface {
+            let initial = last_world.inverse() * predicted;
+            if let Some((last_from_camera, inliers)) =
+                self.depth_only(camera, last, data, initial, LAST_FRAME_MIN_INFORMATION)
+            {
+                let world = last_world * last_from_camera;
+                return Some(in_local_map(world, inliers, TrackState::TrackedDepthOnly));
+            }
         }
         self.relocalized(camera, data)
     }
@@ -245,16 +267,22 @@ impl Tracker {
         Some((refined, inliers))
     }
 
-    /// ICP alone from `initial` (keyframe from camera: the motion model's
-    /// prediction), when colour gives too little.
+    /// ICP alone from `initial` (reference from camera: the motion model's
+    /// prediction), when colour gives too little: `(reference from camera,
+    /// inliers)` if a third of the frame's surface fits the reference's and
+    /// every direction of the pose has `min_information`.
     fn depth_only(
         &self,
         camera: &Camera,
-        key: &Keyframe,
+        reference: &Surface,
         data: &FrameData,
         initial: Isometry3<f64>,
+        min_information: f64,
     ) -> Option<(Isometry3<f64>, usize)> {
-        let r = icp::align(camera, &key.surface, &data.surface, initial, 15)?;
+        let r = icp::align(camera, reference, &data.surface, initial, 15)?;
+        if r.min_information < min_information {
+            return None;
+        }
         let enough = r.inliers * 3 >= data.surface.points.iter().filter(|p| p.is_some()).count();
         (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers))
     }

@@ -130,6 +130,9 @@ pub struct Tracker {
     /// The camera's motion over the last frame (previous camera from current),
     /// `None` after a lost frame.
     velocity: Option<Isometry3<f64>>,
+    /// The last tracked frame's depth surface: depth-only tracking's second
+    /// reference, nearer than the keyframe's after a fast turn.
+    last_surface: Option<Arc<Surface>>,
     /// The last frame was lost: the camera may be anywhere now, so only
     /// relocalization (against every keyframe) may place the next one.
     was_lost: bool,
@@ -188,6 +191,7 @@ impl Tracker {
             reference: 0,
             last_relative: Isometry3::identity(),
             velocity: None,
+            last_surface: None,
             was_lost: false,
             frames: Vec::new(),
             lost: Vec::new(),
@@ -235,6 +239,7 @@ impl Tracker {
 
     fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
         self.velocity = None;
+        self.last_surface = None;
         self.lost.push(LostFrame {
             stamp_ns,
             why: why.clone(),
@@ -356,6 +361,7 @@ impl Tracker {
             self.was_lost = true;
             return self.lose(stamp, why, started);
         };
+        self.last_surface = Some(Arc::clone(&data.surface));
         let world = renormalized(located.world_from_camera);
         self.velocity = (state != TrackState::Relocalized).then(|| last_world.inverse() * world);
         self.was_lost = false;
