@@ -1,5 +1,5 @@
 //! `track --plot`: the error against ground truth over time, with loop closures,
-//! relocalizations and lost frames marked, so that the cause of a jump is shown.
+//! relocalizations, frames tracked by depth alone and lost frames marked, so that the cause of a jump is shown.
 
 use std::io::Write;
 use std::path::Path;
@@ -15,6 +15,9 @@ use crate::{CloudError, CloudResult};
 pub struct PlotEvents {
     pub loop_closed: Vec<u64>,
     pub relocalized: Vec<u64>,
+    /// Tracked by ICP alone: where colour gave too little, and drift along
+    /// what the surfaces leave free starts.
+    pub depth_only: Vec<u64>,
     pub lost: Vec<u64>,
 }
 
@@ -25,6 +28,7 @@ impl PlotEvents {
         }
         match p.state {
             TrackState::Relocalized => self.relocalized.push(p.stamp_ns),
+            TrackState::TrackedDepthOnly => self.depth_only.push(p.stamp_ns),
             TrackState::Lost => self.lost.push(p.stamp_ns),
             _ => {}
         }
@@ -57,6 +61,7 @@ pub fn write(
     let markers = [
         marks("loop closed", &events.loop_closed),
         marks("relocalized", &events.relocalized),
+        marks("depth only", &events.depth_only),
         marks("lost", &events.lost),
     ];
     line_plot_with_markers(path, title, "time (s)", "error (cm)", &series, &markers)
