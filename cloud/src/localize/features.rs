@@ -1,12 +1,13 @@
-//! ORB features, descriptor matching and PnP RANSAC through OpenCV
+//! ORB features and PnP RANSAC through OpenCV
 //! (features2d + calib3d from Debian's libopencv-dev).
 
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
-use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Point3f, Vector};
-use opencv::features2d::{BFMatcher, ORB_ScoreType, ORB};
+use opencv::core::{self, KeyPoint, Mat, Point2f, Point3f, Vector};
+use opencv::features2d::{ORB_ScoreType, ORB};
 use opencv::prelude::*;
 
 use super::camera::Camera;
+pub use super::descriptor_match::Descriptor;
 
 pub type CvResult<T> = opencv::Result<T>;
 
@@ -26,48 +27,16 @@ pub fn opencv_on_one_thread() -> CvResult<()> {
     Ok(())
 }
 
-/// An ORB descriptor's 256 bits.
-pub type Descriptor = [u8; 32];
-
-/// ORB keypoints (distorted pixel coordinates) and their descriptors, as an
-/// OpenCV matrix for the brute-force matcher and as bytes for guided matching.
+/// ORB keypoints (distorted pixel coordinates) and their descriptors.
+#[derive(Clone)]
 pub struct Features {
     pub keypoints: Vec<Point2<f64>>,
     /// Pyramid level of each keypoint (scale 1.2^level).
     pub levels: Vec<u8>,
-    pub descriptors: Mat,
     pub bits: Vec<Descriptor>,
 }
 
-/// Hamming distance of two ORB descriptors.
-pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
-    let word = |d: &Descriptor, i: usize| {
-        u64::from_le_bytes([
-            d[i],
-            d[i + 1],
-            d[i + 2],
-            d[i + 3],
-            d[i + 4],
-            d[i + 5],
-            d[i + 6],
-            d[i + 7],
-        ])
-    };
-    (0..4)
-        .map(|k| (word(a, 8 * k) ^ word(b, 8 * k)).count_ones())
-        .sum()
-}
-
 impl Features {
-    pub fn try_clone(&self) -> CvResult<Self> {
-        Ok(Self {
-            keypoints: self.keypoints.clone(),
-            levels: self.levels.clone(),
-            descriptors: self.descriptors.try_clone()?,
-            bits: self.bits.clone(),
-        })
-    }
-
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }
@@ -129,59 +98,8 @@ impl OrbExtractor {
         Ok(Features {
             keypoints,
             levels,
-            descriptors,
             bits,
         })
-    }
-}
-
-pub struct Matcher {
-    bf: core::Ptr<BFMatcher>,
-}
-
-impl Matcher {
-    pub fn new() -> CvResult<Self> {
-        Ok(Self {
-            bf: BFMatcher::create(core::NORM_HAMMING, false)?,
-        })
-    }
-
-    /// `(query index, train index)` pairs passing Lowe's ratio test.
-    pub fn match_ratio(
-        &self,
-        query: &Features,
-        train: &Features,
-        ratio: f32,
-    ) -> CvResult<Vec<(usize, usize)>> {
-        if query.is_empty() || train.is_empty() {
-            return Ok(Vec::new());
-        }
-        let mut knn = Vector::<Vector<DMatch>>::new();
-        self.bf.knn_train_match(
-            &query.descriptors,
-            &train.descriptors,
-            &mut knn,
-            2,
-            &core::no_array(),
-            false,
-        )?;
-        let mut out = Vec::with_capacity(knn.len());
-        let mut used = vec![false; train.len()];
-        for m in knn.iter() {
-            let Ok(best) = m.get(0) else {
-                continue;
-            };
-            let good = match m.get(1) {
-                Ok(second) => best.distance < ratio * second.distance,
-                Err(_) => true,
-            };
-            let t = best.train_idx as usize;
-            if good && best.distance <= 64.0 && t < used.len() && !used[t] {
-                used[t] = true;
-                out.push((best.query_idx as usize, t));
-            }
-        }
-        Ok(out)
     }
 }
 

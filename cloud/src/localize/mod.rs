@@ -3,6 +3,7 @@
 //! ([`trajectory`]) and their evaluation against ground truth ([`evaluate`]).
 
 pub mod camera;
+pub mod descriptor_match;
 pub mod evaluate;
 pub mod features;
 pub mod graph;

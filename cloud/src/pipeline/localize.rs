@@ -232,13 +232,7 @@ async fn loop_closing_task(
     mut jobs: UnboundedReceiver<LoopInput>,
     results: mpsc::UnboundedSender<LoopResult>,
 ) {
-    let mut closer = match LoopCloser::new(cfg) {
-        Ok(c) => c,
-        Err(e) => {
-            tracing::error!(error = %e, "cannot start loop closing");
-            return;
-        }
-    };
+    let mut closer = LoopCloser::new(cfg);
     while let Some(job) = jobs.recv().await {
         if let Some(result) = closer.process(job) {
             if results.send(result).is_err() {

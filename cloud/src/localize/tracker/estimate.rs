@@ -10,7 +10,8 @@ use super::guided_match::{match_by_projection, FrameKeypoints};
 use super::pose_refine::{refine_from_prediction, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
-use crate::localize::features::{pnp_ransac, Features, Matcher, PnpResult};
+use crate::localize::descriptor_match::match_ratio;
+use crate::localize::features::{pnp_ransac, Features, PnpResult};
 use crate::localize::icp::{self, Surface};
 
 /// How far the pose found in the local map may be from the motion model's
@@ -294,7 +295,6 @@ impl Tracker {
         data: &FrameData,
     ) -> Option<(Isometry3<f64>, usize)> {
         pnp_verify(
-            &self.matcher,
             &camera.without_distortion(),
             &key.features,
             &key.points,
@@ -310,14 +310,19 @@ impl Tracker {
 /// `pixels` are the frame's keypoints as `camera` sees them (undistorted
 /// with [`Camera::without_distortion`]: RANSAC's rounds project faster).
 pub(super) fn pnp_verify(
-    matcher: &Matcher,
     camera: &Camera,
     key_features: &Features,
     key_points: &[Option<Point3<f64>>],
     features: &Features,
     pixels: &[Point2<f64>],
 ) -> Option<(Isometry3<f64>, usize, usize)> {
-    let matches = matcher.match_ratio(features, key_features, 0.8).ok()?;
+    let started = std::time::Instant::now();
+    let matches = match_ratio(&features.bits, &key_features.bits, 0.8);
+    tracing::trace!(
+        matches = matches.len(),
+        ms = started.elapsed().as_secs_f64() * 1e3,
+        "descriptor matches against a keyframe"
+    );
     let mut object = Vec::with_capacity(matches.len());
     let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
     for (q, t) in matches {

@@ -68,11 +68,11 @@ impl Tracker {
             }
         }
         if self.cfg.loop_closure {
-            if let (Some((camera, _)), Ok(features)) = (&self.camera, data.features.try_clone()) {
+            if let Some((camera, _)) = &self.camera {
                 self.loop_jobs.push(LoopInput::Keyframe(Box::new(LoopJob {
                     id,
                     camera: camera.clone(),
-                    features,
+                    features: data.features.clone(),
                     points: data.points.clone(),
                     surface: Arc::clone(&data.surface),
                     thumbnail: data.thumbnail.clone(),

@@ -13,7 +13,7 @@ use super::estimate::pnp_verify;
 use super::relocalize::similarity;
 use super::TrackerConfig;
 use crate::localize::camera::Camera;
-use crate::localize::features::{CvResult, Features, Matcher};
+use crate::localize::features::Features;
 use crate::localize::graph::{self, Edge};
 use crate::localize::icp::{self, Surface};
 
@@ -51,7 +51,6 @@ pub struct LoopResult {
 
 pub struct LoopCloser {
     cfg: TrackerConfig,
-    matcher: Matcher,
     keyframes: Vec<LoopJob>,
     /// This stage's own keyframe poses: chained from odometry, then optimized.
     poses: Vec<Isometry3<f64>>,
@@ -69,16 +68,15 @@ const CONFIRM_WITHIN_KEYFRAMES: usize = 2;
 const CONFIRM_NEAR_KEYFRAMES: usize = 3;
 
 impl LoopCloser {
-    pub fn new(cfg: TrackerConfig) -> CvResult<Self> {
-        Ok(Self {
+    pub fn new(cfg: TrackerConfig) -> Self {
+        Self {
             cfg,
-            matcher: Matcher::new()?,
             keyframes: Vec::new(),
             poses: Vec::new(),
             edges: Vec::new(),
             pending: None,
             closed: 0,
-        })
+        }
     }
 
     pub fn process(&mut self, input: LoopInput) -> Option<LoopResult> {
@@ -219,7 +217,6 @@ impl LoopCloser {
             }
             let old = &self.keyframes[cand];
             let Some((cur_from_ref, inliers, matched)) = pnp_verify(
-                &self.matcher,
                 &new.camera,
                 &old.features,
                 &old.points,
@@ -265,7 +262,7 @@ mod tests {
 
     /// A closer holding a straight 6-keyframe path, 5 cm per keyframe.
     fn closer_on_a_line() -> LoopCloser {
-        let mut c = LoopCloser::new(TrackerConfig::default()).expect("matcher");
+        let mut c = LoopCloser::new(TrackerConfig::default());
         let step = Isometry3::translation(0.05, 0.0, 0.0);
         for i in 0..6 {
             c.poses

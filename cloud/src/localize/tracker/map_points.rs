@@ -41,7 +41,7 @@ impl MapPoint {
     pub fn distance(&self, d: &Descriptor) -> u32 {
         self.descriptors
             .iter()
-            .map(|x| crate::localize::features::hamming(x, d))
+            .map(|x| crate::localize::descriptor_match::hamming(x, d))
             .min()
             .unwrap_or(u32::MAX)
     }

@@ -44,7 +44,7 @@ pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
 use super::camera::{Camera, UndistortGrid};
-use super::features::{CvResult, Features, Matcher, OrbExtractor};
+use super::features::{CvResult, Features, OrbExtractor};
 use super::icp::Surface;
 use super::trajectory::StampedPose;
 use guided_match::KeypointGrid;
@@ -115,7 +115,6 @@ pub struct LostFrame {
 pub struct Tracker {
     cfg: TrackerConfig,
     orb: OrbExtractor,
-    matcher: Matcher,
     /// The stream's camera and its undistortion grid, from the first frame.
     camera: Option<(Camera, Arc<UndistortGrid>)>,
     keyframes: Vec<Keyframe>,
@@ -181,7 +180,6 @@ impl Tracker {
         crate::localize::features::opencv_on_one_thread()?;
         Ok(Self {
             orb: OrbExtractor::new(cfg.orb_features)?,
-            matcher: Matcher::new()?,
             cfg,
             camera: None,
             keyframes: Vec::new(),
