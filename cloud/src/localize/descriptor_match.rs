@@ -12,7 +12,9 @@
 /// An ORB descriptor's 256 bits.
 pub type Descriptor = [u8; 32];
 
-/// A best match is kept only this close (bits of 256), as ORB-SLAM's `TH_HIGH`.
+/// A best match is kept only this close (bits of 256): the bound this matching
+/// had on OpenCV's matcher, stricter than guided matching's `TH_HIGH` (100)
+/// because brute force over the whole image has no position to narrow it.
 pub const MAX_MATCH_DISTANCE: u32 = 64;
 
 /// Hamming distance of two ORB descriptors.

@@ -7,7 +7,7 @@ use opencv::features2d::{ORB_ScoreType, ORB};
 use opencv::prelude::*;
 
 use super::camera::Camera;
-pub use super::descriptor_match::Descriptor;
+use super::descriptor_match::Descriptor;
 
 pub type CvResult<T> = opencv::Result<T>;
 

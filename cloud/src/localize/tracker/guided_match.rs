@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Point2};
 
 use super::map_points::MapPoint;
 use crate::localize::camera::Pinhole;
-use crate::localize::features::Descriptor;
+use crate::localize::descriptor_match::Descriptor;
 
 /// ORB-SLAM's `TH_HIGH`: the largest descriptor distance accepted.
 pub const MAX_DISTANCE: u32 = 100;

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 
 use nalgebra::Point3;
 
-use crate::localize::features::Descriptor;
+use crate::localize::descriptor_match::{hamming, Descriptor};
 
 pub struct MapPoint {
     pub position: Point3<f64>,
@@ -41,7 +41,7 @@ impl MapPoint {
     pub fn distance(&self, d: &Descriptor) -> u32 {
         self.descriptors
             .iter()
-            .map(|x| crate::localize::descriptor_match::hamming(x, d))
+            .map(|x| hamming(x, d))
             .min()
             .unwrap_or(u32::MAX)
     }
