@@ -6,7 +6,7 @@
 
 use nalgebra::{Isometry3, Point2, Point3};
 
-use super::guided_match::{match_by_projection, FrameKeypoints};
+use super::guided_match::{match_by_projection, match_by_projection_widening, FrameKeypoints};
 use super::pose_refine::{refine_from_prediction, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
@@ -53,7 +53,7 @@ impl Tracker {
             matches: Vec::new(),
         };
         let by_local_map = || {
-            self.track_local_map(camera, data, predicted, window)
+            self.track_local_map(camera, data, predicted, window, true)
                 .map(|l| {
                     let n = l.matches.len();
                     (l, n, TrackState::Tracked)
@@ -69,7 +69,7 @@ impl Tracker {
         // the frame's matches to map points are what a keyframe made from it
         // shares with the others, without which local BA cannot place it.
         let in_local_map = |world: Isometry3<f64>, inliers: usize, state: TrackState| match self
-            .track_local_map(camera, data, world, radius)
+            .track_local_map(camera, data, world, radius, false)
         {
             Some(l) => {
                 let n = l.matches.len();
@@ -130,13 +130,17 @@ impl Tracker {
     /// motion-only BA from the prediction (ORB-SLAM's TrackWithMotionModel). A
     /// window lets wrong matches through: when under half of the matches agree
     /// with that pose, another consensus could be larger, and PnP RANSAC on the
-    /// matches gives the starting pose instead.
+    /// matches gives the starting pose instead. With `widen`, a prediction the
+    /// motion outran is matched in a wider window
+    /// ([`match_by_projection_widening`]), and the pose found there is matched
+    /// again in the usual one.
     fn track_local_map(
         &self,
         camera: &Camera,
         data: &FrameData,
         predicted: Isometry3<f64>,
         radius: f64,
+        widen: bool,
     ) -> Option<Located> {
         let cam = Pinhole::of(camera);
         let refs: Vec<&[Option<usize>]> = self
@@ -156,18 +160,21 @@ impl Tracker {
             width: camera.width,
             height: camera.height,
         };
-        let found = match_by_projection(
-            &cam,
-            &predicted.inverse(),
-            &self.map.points,
-            &ids,
-            &frame,
-            radius,
-        );
+        let started = std::time::Instant::now();
+        let predicted_from_world = predicted.inverse();
+        let points = &self.map.points;
+        let (found, widened) = if widen {
+            match_by_projection_widening(&cam, &predicted_from_world, points, &ids, &frame, radius)
+        } else {
+            let found =
+                match_by_projection(&cam, &predicted_from_world, points, &ids, &frame, radius);
+            (found, false)
+        };
         tracing::trace!(
             points = ids.len(),
             radius,
             matches = found.len(),
+            ms = started.elapsed().as_secs_f64() * 1e3,
             "matched by projection"
         );
         if found.len() < self.cfg.min_inliers {
@@ -188,7 +195,7 @@ impl Tracker {
                 .collect();
             let (camera_from_world, inlier) = refine_from_prediction(
                 &cam,
-                predicted.inverse(),
+                predicted_from_world,
                 &observations,
                 self.cfg.min_inliers,
                 || Some(self.pnp_on_matches(camera, data, &found)?.cur_from_ref),
@@ -206,19 +213,30 @@ impl Tracker {
                 ransac.inlier_indices.iter().map(|&i| found[i]).collect();
             (ransac.cur_from_ref.inverse(), matches)
         };
-        let jump = predicted.inverse() * world;
+        let jump = predicted_from_world * world;
         let plausible = jump.translation.vector.norm() < MOTION_MODEL_JUMP.0
             && jump.rotation.angle().to_degrees() < MOTION_MODEL_JUMP.1;
         tracing::trace!(
             inliers = matches.len(),
             jump_m = jump.translation.vector.norm(),
             jump_deg = jump.rotation.angle().to_degrees(),
+            ms = started.elapsed().as_secs_f64() * 1e3,
             "local map"
         );
-        (plausible && matches.len() >= self.cfg.min_inliers).then_some(Located {
+        let located = (plausible && matches.len() >= self.cfg.min_inliers).then_some(Located {
             world_from_camera: world,
             matches,
-        })
+        })?;
+        if !widened {
+            return Some(located);
+        }
+        // The wide window's matches were taken around a prediction that was
+        // off, and its ratio test lost the ambiguous ones: matched again in
+        // the usual window around the pose found.
+        Some(
+            self.track_local_map(camera, data, world, radius, false)
+                .unwrap_or(located),
+        )
     }
 
     /// PnP RANSAC on `(map point, keypoint)` matches, in undistorted pixels
@@ -234,7 +252,15 @@ impl Tracker {
             .map(|&(id, _)| self.map.points[id].position)
             .collect();
         let image: Vec<Point2<f64>> = found.iter().map(|&(_, k)| data.undistorted[k]).collect();
-        pnp_ransac(&camera.without_distortion(), &object, &image).ok()?
+        let started = std::time::Instant::now();
+        let r = pnp_ransac(&camera.without_distortion(), &object, &image).ok()?;
+        tracing::trace!(
+            matches = found.len(),
+            inliers = r.as_ref().map_or(0, |r| r.inliers),
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            "PnP RANSAC on the local map's matches"
+        );
+        r
     }
 
     /// PnP on ORB matches against keyframe `key`, optionally refined by ICP:
@@ -333,6 +359,14 @@ pub(super) fn pnp_verify(
     }
     // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
     // motion as PnP prior, 5.2 cm without.
-    let r = pnp_ransac(camera, &object, &image).ok()??;
+    let started = std::time::Instant::now();
+    let r = pnp_ransac(camera, &object, &image).ok()?;
+    tracing::trace!(
+        matches = object.len(),
+        inliers = r.as_ref().map_or(0, |r| r.inliers),
+        ms = started.elapsed().as_secs_f64() * 1e3,
+        "PnP RANSAC against a keyframe"
+    );
+    let r = r?;
     Some((r.cur_from_ref, r.inliers, object.len()))
 }

@@ -134,6 +134,45 @@ pub fn match_by_projection(
         .collect()
 }
 
+/// Fewer matches by projection than this: the motion changed more than the
+/// window allows, and matching again in a window twice as wide is cheaper than
+/// the keyframe's descriptor matches and PnP RANSAC that would follow
+/// (ORB-SLAM doubles its window below 20 matches)...
+pub const WIDEN_BELOW_MATCHES: usize = 100;
+/// ...and the wider window's matches are taken when there are this many times
+/// as many: on the shaken sim sequences, whose sparse texture gives few matches
+/// anywhere, doubling adds a few percent (ambiguous ones), while on fr1/rpy at
+/// stride 3 a turn the prediction missed gives 2.5-3x as many.
+pub const WIDENED_GAIN: usize = 2;
+
+/// [`match_by_projection`], again in a window twice as wide when the first
+/// finds too few ([`WIDEN_BELOW_MATCHES`], [`WIDENED_GAIN`]): the matches and
+/// whether they are the wider window's.
+pub fn match_by_projection_widening(
+    cam: &Pinhole,
+    camera_from_world: &Isometry3<f64>,
+    points: &[MapPoint],
+    ids: &[usize],
+    frame: &FrameKeypoints,
+    radius_px: f64,
+) -> (Vec<(usize, usize)>, bool) {
+    let found = match_by_projection(cam, camera_from_world, points, ids, frame, radius_px);
+    if found.len() >= WIDEN_BELOW_MATCHES {
+        return (found, false);
+    }
+    let wider = match_by_projection(cam, camera_from_world, points, ids, frame, 2.0 * radius_px);
+    tracing::trace!(
+        matches = found.len(),
+        wider = wider.len(),
+        "few matches by projection: window doubled"
+    );
+    if wider.len() >= WIDENED_GAIN * found.len().max(1) {
+        (wider, true)
+    } else {
+        (found, false)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -193,60 +232,87 @@ mod tests {
         (img, points)
     }
 
-    #[test]
-    fn points_projected_with_a_predicted_pose_find_their_keypoints() {
-        let cam = camera();
-        let mut orb = OrbExtractor::new(1000).expect("orb");
-        let first = Isometry3::identity();
-        // The second view turned by ~3 degrees and moved 3 cm, as fr1/rpy moves in a frame.
-        let second = Isometry3::new(
-            Vector3::new(0.03, -0.01, 0.0),
-            Vector3::new(0.02, -0.045, 0.03),
-        );
-        let (img1, world1) = render(&first);
-        let (img2, _) = render(&second);
-        let f1 = orb.extract(&img1).expect("orb");
-        let f2 = orb.extract(&img2).expect("orb");
-        let points: Vec<MapPoint> = f1
-            .keypoints
-            .iter()
-            .enumerate()
-            .filter_map(|(k, p)| {
-                let position = world1[(p.y.round() as u32 * W + p.x.round() as u32) as usize]?;
-                Some(MapPoint {
-                    position,
-                    descriptors: vec![f1.bits[k]],
-                    level: f1.levels[k],
-                    anchor: 0,
-                    observations: vec![(0, k)],
+    /// Two views of the wall ~3 degrees and 3 cm apart, as fr1/rpy moves in
+    /// a frame: map points from the first view's keypoints, and the second
+    /// view's keypoints with their grid.
+    struct TwoViews {
+        second: Isometry3<f64>,
+        points: Vec<MapPoint>,
+        keypoints: crate::localize::features::Features,
+        grid: KeypointGrid,
+    }
+
+    impl TwoViews {
+        fn new() -> Self {
+            let mut orb = OrbExtractor::new(1000).expect("orb");
+            let second = Isometry3::new(
+                Vector3::new(0.03, -0.01, 0.0),
+                Vector3::new(0.02, -0.045, 0.03),
+            );
+            let (img1, world1) = render(&Isometry3::identity());
+            let (img2, _) = render(&second);
+            let f1 = orb.extract(&img1).expect("orb");
+            let f2 = orb.extract(&img2).expect("orb");
+            let points = f1
+                .keypoints
+                .iter()
+                .enumerate()
+                .filter_map(|(k, p)| {
+                    let position = world1[(p.y.round() as u32 * W + p.x.round() as u32) as usize]?;
+                    Some(MapPoint {
+                        position,
+                        descriptors: vec![f1.bits[k]],
+                        level: f1.levels[k],
+                        anchor: 0,
+                        observations: vec![(0, k)],
+                    })
                 })
-            })
-            .collect();
-        let ids: Vec<usize> = (0..points.len()).collect();
-        let grid = KeypointGrid::new(&f2.keypoints, W, H);
-        let frame = FrameKeypoints {
-            undistorted: &f2.keypoints,
-            bits: &f2.bits,
-            levels: &f2.levels,
-            grid: &grid,
-            width: W,
-            height: H,
-        };
-        // The motion model's guess: right but for 1 cm and half a degree.
-        let predicted =
-            second * Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::new(0.0, 0.008, 0.0));
-        let matches = match_by_projection(&cam, &predicted.inverse(), &points, &ids, &frame, 15.0);
-        // Matches whose keypoint is within 3 px of where the point truly projects.
-        let correct_in = |found: &[(usize, usize)]| {
+                .collect();
+            let grid = KeypointGrid::new(&f2.keypoints, W, H);
+            Self {
+                second,
+                points,
+                keypoints: f2,
+                grid,
+            }
+        }
+
+        fn frame(&self) -> FrameKeypoints<'_> {
+            FrameKeypoints {
+                undistorted: &self.keypoints.keypoints,
+                bits: &self.keypoints.bits,
+                levels: &self.keypoints.levels,
+                grid: &self.grid,
+                width: W,
+                height: H,
+            }
+        }
+
+        /// Matches whose keypoint is within 3 px of where the point truly projects.
+        fn correct(&self, found: &[(usize, usize)]) -> usize {
+            let cam = camera();
             found
                 .iter()
                 .filter(|&&(id, k)| {
-                    let truth = cam.project(&(second.inverse() * points[id].position));
-                    truth.is_some_and(|t| (t - f2.keypoints[k]).norm() < 3.0)
+                    let truth = cam.project(&(self.second.inverse() * self.points[id].position));
+                    truth.is_some_and(|t| (t - self.keypoints.keypoints[k]).norm() < 3.0)
                 })
                 .count()
-        };
-        let correct = correct_in(&matches);
+        }
+    }
+
+    #[test]
+    fn points_projected_with_a_predicted_pose_find_their_keypoints() {
+        let cam = camera();
+        let views = TwoViews::new();
+        let (second, points) = (views.second, &views.points);
+        let ids: Vec<usize> = (0..points.len()).collect();
+        let frame = views.frame();
+        // The motion model's guess: right but for 1 cm and half a degree.
+        let predicted =
+            second * Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::new(0.0, 0.008, 0.0));
+        let matches = match_by_projection(&cam, &predicted.inverse(), points, &ids, &frame, 15.0);
+        let correct = views.correct(&matches);
         assert!(
             matches.len() >= 150,
             "{} matches of {} points",
@@ -265,8 +331,47 @@ mod tests {
         assert_eq!(used.len(), matches.len());
         // Projected with a pose 10 degrees off, the windows miss.
         let wrong = second * Isometry3::new(Vector3::zeros(), Vector3::new(0.0, 0.17, 0.0));
-        let lost = match_by_projection(&cam, &wrong.inverse(), &points, &ids, &frame, 15.0);
-        let wrong_correct = correct_in(&lost);
+        let lost = match_by_projection(&cam, &wrong.inverse(), points, &ids, &frame, 15.0);
+        let wrong_correct = views.correct(&lost);
         assert!(wrong_correct * 5 < correct, "{wrong_correct} vs {correct}");
+    }
+
+    #[test]
+    fn a_turn_the_prediction_missed_is_found_in_a_wider_window() {
+        let cam = camera();
+        let views = TwoViews::new();
+        let frame = views.frame();
+        // A third of the points: a local map a few keyframes old, as fr1/rpy's.
+        let ids: Vec<usize> = (0..views.points.len()).step_by(3).collect();
+        let at = |pose: Isometry3<f64>, ids: &[usize]| {
+            match_by_projection_widening(&cam, &pose.inverse(), &views.points, ids, &frame, 15.0)
+        };
+        // A good prediction keeps the usual window.
+        let (good, widened) = at(views.second, &ids);
+        assert!(
+            !widened && good.len() >= WIDEN_BELOW_MATCHES,
+            "{}",
+            good.len()
+        );
+        // 4.6 degrees off (~40 px at this focal length): the usual windows
+        // miss most points, the doubled ones find them.
+        let off = views.second * Isometry3::new(Vector3::zeros(), Vector3::new(0.0, 0.08, 0.0));
+        let narrow = match_by_projection(&cam, &off.inverse(), &views.points, &ids, &frame, 15.0);
+        let (wide, widened) = at(off, &ids);
+        assert!(widened, "{} then {}", narrow.len(), wide.len());
+        assert!(
+            views.correct(&wide) >= 3 * views.correct(&narrow),
+            "{} correct of {} against {} of {}",
+            views.correct(&wide),
+            wide.len(),
+            views.correct(&narrow),
+            narrow.len()
+        );
+        // Too few points for the usual count anywhere (the sparse sim scenes):
+        // a wider window adds little and the usual one's matches stay.
+        let sparse: Vec<usize> = (0..views.points.len()).step_by(8).collect();
+        let (few, widened) = at(views.second, &sparse);
+        assert!(few.len() < WIDEN_BELOW_MATCHES, "{}", few.len());
+        assert!(!widened, "{} matches", few.len());
     }
 }

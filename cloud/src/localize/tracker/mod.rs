@@ -271,6 +271,11 @@ impl Tracker {
             Ok(d) => d,
             Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
         };
+        tracing::trace!(
+            keypoints = data.undistorted.len(),
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            "features and depth surface"
+        );
         if self.keyframes.is_empty() {
             self.initialize(stamp, data, started)
         } else {
