@@ -277,8 +277,8 @@ impl Tracker {
             p.translation.vector.norm() < 0.5 && p.rotation.angle().to_degrees() < 45.0
         };
         let (cur_from_ref, inliers) = self
-            .pnp_against(camera, key, data)
-            .filter(|(p, inliers)| plausible(p) && *inliers >= self.cfg.min_inliers)?;
+            .pnp_against(camera, key, data, self.cfg.min_inliers)
+            .filter(|(p, _)| plausible(p))?;
         let initial = cur_from_ref.inverse();
         if !self.cfg.icp_refine {
             return Some((initial, inliers));
@@ -314,11 +314,14 @@ impl Tracker {
         (enough && r.rmse_m < 0.015).then_some((r.pose, r.inliers))
     }
 
+    /// [`pnp_verify`] of the frame against keyframe `key`: `(current from
+    /// keyframe, inliers)` with at least `min_inliers`.
     pub(super) fn pnp_against(
         &self,
         camera: &Camera,
         key: &Keyframe,
         data: &FrameData,
+        min_inliers: usize,
     ) -> Option<(Isometry3<f64>, usize)> {
         pnp_verify(
             &camera.without_distortion(),
@@ -326,21 +329,24 @@ impl Tracker {
             &key.points,
             &data.features,
             &data.undistorted,
+            min_inliers,
         )
         .map(|(pose, inliers, _)| (pose, inliers))
     }
 }
 
 /// PnP of a frame's keypoints against a keyframe's 3D points:
-/// `(current from keyframe, inliers, descriptor matches with a 3D point)`.
-/// `pixels` are the frame's keypoints as `camera` sees them (undistorted
-/// with [`Camera::without_distortion`]: RANSAC's rounds project faster).
+/// `(current from keyframe, inliers, descriptor matches with a 3D point)`,
+/// with at least `min_inliers` inliers. `pixels` are the frame's keypoints as
+/// `camera` sees them (undistorted with [`Camera::without_distortion`]:
+/// RANSAC's rounds project faster).
 pub(super) fn pnp_verify(
     camera: &Camera,
     key_features: &Features,
     key_points: &[Option<Point3<f64>>],
     features: &Features,
     pixels: &[Point2<f64>],
+    min_inliers: usize,
 ) -> Option<(Isometry3<f64>, usize, usize)> {
     let started = std::time::Instant::now();
     let matches = match_ratio(&features.bits, &key_features.bits, 0.8);
@@ -359,6 +365,12 @@ pub(super) fn pnp_verify(
     }
     // Measured on fr1/rpy without loop closure: 9.0 cm ATE with the last
     // motion as PnP prior, 5.2 cm without.
+    // Fewer matches than the inliers asked for cannot pass: RANSAC (~10 ms at
+    // its 200 rounds) is not run for them. Relocalization tries five
+    // keyframes a lost frame, most of them with a few dozen matches.
+    if object.len() < min_inliers {
+        return None;
+    }
     let started = std::time::Instant::now();
     let r = pnp_ransac(camera, &object, &image).ok()?;
     tracing::trace!(
@@ -367,6 +379,75 @@ pub(super) fn pnp_verify(
         ms = started.elapsed().as_secs_f64() * 1e3,
         "PnP RANSAC against a keyframe"
     );
-    let r = r?;
+    let r = r.filter(|r| r.inliers >= min_inliers)?;
     Some((r.cur_from_ref, r.inliers, object.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::localize::descriptor_match::Descriptor;
+    use rand::{Rng, SeedableRng};
+
+    fn camera() -> Camera {
+        Camera {
+            fx: 525.0,
+            fy: 525.0,
+            cx: 319.5,
+            cy: 239.5,
+            dist: [0.0; 5],
+            depth_scale: 5000.0,
+            width: 640,
+            height: 480,
+        }
+    }
+
+    /// A keyframe's `n` points 1.5–3 m in front, seen again from a camera
+    /// 4 cm and ~2 degrees away, with the same (random) descriptors.
+    fn keyframe_and_frame(
+        n: usize,
+    ) -> (Features, Vec<Option<Point3<f64>>>, Features, Isometry3<f64>) {
+        let cam = Pinhole::of(&camera());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let cur_from_key = Isometry3::new(
+            nalgebra::Vector3::new(0.04, -0.01, 0.0),
+            nalgebra::Vector3::new(0.0, 0.035, 0.01),
+        );
+        let (mut key, mut frame) = (Vec::new(), Vec::new());
+        let (mut points, mut bits) = (Vec::new(), Vec::new());
+        while points.len() < n {
+            let p = Point3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-0.7..0.7),
+                rng.random_range(1.5..3.0),
+            );
+            let (Some(a), Some(b)) = (cam.project(&p), cam.project(&(cur_from_key * p))) else {
+                continue;
+            };
+            key.push(a);
+            frame.push(b);
+            points.push(Some(p));
+            bits.push(rng.random::<Descriptor>());
+        }
+        let features = |keypoints: Vec<Point2<f64>>| Features {
+            levels: vec![0; keypoints.len()],
+            keypoints,
+            bits: bits.clone(),
+        };
+        (features(key), points, features(frame), cur_from_key)
+    }
+
+    #[test]
+    fn pnp_against_a_keyframe_needs_its_inliers_and_finds_the_pose() {
+        let (key, points, frame, truth) = keyframe_and_frame(40);
+        let cam = camera();
+        let (pose, inliers, matched) =
+            pnp_verify(&cam, &key, &points, &frame, &frame.keypoints, 25).expect("a pose");
+        assert_eq!(matched, 40);
+        assert!(inliers >= 38, "{inliers} inliers");
+        let d = truth.inverse() * pose;
+        assert!(d.translation.vector.norm() < 1e-3, "{d}");
+        // More inliers asked for than there are matches: no pose.
+        assert!(pnp_verify(&cam, &key, &points, &frame, &frame.keypoints, 41).is_none());
+    }
 }

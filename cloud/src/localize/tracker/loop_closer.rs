@@ -222,6 +222,7 @@ impl LoopCloser {
                 &old.points,
                 &new.features,
                 &new.features.keypoints,
+                self.cfg.loop_min_inliers,
             ) else {
                 continue;
             };
@@ -232,9 +233,7 @@ impl LoopCloser {
                 inliers,
                 "loop candidate"
             );
-            if inliers < self.cfg.loop_min_inliers
-                || (inliers as f64) < self.cfg.loop_min_inlier_ratio * matched as f64
-            {
+            if (inliers as f64) < self.cfg.loop_min_inlier_ratio * matched as f64 {
                 continue;
             }
             let initial = cur_from_ref.inverse();

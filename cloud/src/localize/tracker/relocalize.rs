@@ -44,11 +44,9 @@ impl Tracker {
             .take(5)
         {
             if let Some((cur_from_ref, inliers)) =
-                self.pnp_against(camera, &self.keyframes[kf], data)
+                self.pnp_against(camera, &self.keyframes[kf], data, self.cfg.min_inliers * 2)
             {
-                if inliers >= self.cfg.min_inliers * 2 {
-                    return Some((kf, cur_from_ref.inverse(), inliers));
-                }
+                return Some((kf, cur_from_ref.inverse(), inliers));
             }
         }
         None
