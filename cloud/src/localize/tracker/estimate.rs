@@ -6,7 +6,7 @@
 
 use nalgebra::{Isometry3, Point2, Point3};
 
-use super::guided_match::{match_by_projection, match_by_projection_widening, FrameKeypoints};
+use super::guided_match::{match_by_projection, widened_if_missed, FrameKeypoints};
 use super::pose_refine::{refine_from_prediction, PoseObservation};
 use super::{FrameData, Keyframe, Located, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole, VIRTUAL_BASELINE_M};
@@ -132,7 +132,7 @@ impl Tracker {
     /// with that pose, another consensus could be larger, and PnP RANSAC on the
     /// matches gives the starting pose instead. With `widen`, a prediction the
     /// motion outran is matched in a wider window
-    /// ([`match_by_projection_widening`]), and the pose found there is matched
+    /// ([`widened_if_missed`]), and the pose found there is matched
     /// again in the usual one.
     fn track_local_map(
         &self,
@@ -162,13 +162,20 @@ impl Tracker {
         };
         let started = std::time::Instant::now();
         let predicted_from_world = predicted.inverse();
-        let points = &self.map.points;
+        let match_in = |r| {
+            match_by_projection(
+                &cam,
+                &predicted_from_world,
+                &self.map.points,
+                &ids,
+                &frame,
+                r,
+            )
+        };
         let (found, widened) = if widen {
-            match_by_projection_widening(&cam, &predicted_from_world, points, &ids, &frame, radius)
+            widened_if_missed(radius, match_in)
         } else {
-            let found =
-                match_by_projection(&cam, &predicted_from_world, points, &ids, &frame, radius);
-            (found, false)
+            (match_in(radius), false)
         };
         tracing::trace!(
             points = ids.len(),

@@ -145,22 +145,19 @@ pub const WIDEN_BELOW_MATCHES: usize = 100;
 /// stride 3 a turn the prediction missed gives 2.5-3x as many.
 pub const WIDENED_GAIN: usize = 2;
 
-/// [`match_by_projection`], again in a window twice as wide when the first
-/// finds too few ([`WIDEN_BELOW_MATCHES`], [`WIDENED_GAIN`]): the matches and
-/// whether they are the wider window's.
-pub fn match_by_projection_widening(
-    cam: &Pinhole,
-    camera_from_world: &Isometry3<f64>,
-    points: &[MapPoint],
-    ids: &[usize],
-    frame: &FrameKeypoints,
+/// Matches by projection (`match_in(radius)`, [`match_by_projection`]) in
+/// `radius_px`, and again in a window twice as wide when that finds too few
+/// ([`WIDEN_BELOW_MATCHES`], [`WIDENED_GAIN`]): the matches and whether they
+/// are the wider window's.
+pub fn widened_if_missed(
     radius_px: f64,
+    match_in: impl Fn(f64) -> Vec<(usize, usize)>,
 ) -> (Vec<(usize, usize)>, bool) {
-    let found = match_by_projection(cam, camera_from_world, points, ids, frame, radius_px);
+    let found = match_in(radius_px);
     if found.len() >= WIDEN_BELOW_MATCHES {
         return (found, false);
     }
-    let wider = match_by_projection(cam, camera_from_world, points, ids, frame, 2.0 * radius_px);
+    let wider = match_in(2.0 * radius_px);
     tracing::trace!(
         matches = found.len(),
         wider = wider.len(),
@@ -344,7 +341,9 @@ mod tests {
         // A third of the points: a local map a few keyframes old, as fr1/rpy's.
         let ids: Vec<usize> = (0..views.points.len()).step_by(3).collect();
         let at = |pose: Isometry3<f64>, ids: &[usize]| {
-            match_by_projection_widening(&cam, &pose.inverse(), &views.points, ids, &frame, 15.0)
+            widened_if_missed(15.0, |r| {
+                match_by_projection(&cam, &pose.inverse(), &views.points, ids, &frame, r)
+            })
         };
         // A good prediction keeps the usual window.
         let (good, widened) = at(views.second, &ids);
