@@ -118,6 +118,12 @@ pub fn refine_from_prediction(
     }
     let from_fallback =
         fallback().and_then(|start| refine_pose(cam, start, observations, min_inliers));
+    tracing::trace!(
+        matches = observations.len(),
+        from_prediction = from_prediction.as_ref().map_or(0, |r| inlier_count(&r.1)),
+        from_ransac = from_fallback.as_ref().map_or(0, |r| inlier_count(&r.1)),
+        "no majority at the prediction: the larger consensus wins"
+    );
     [from_prediction, from_fallback]
         .into_iter()
         .flatten()
