@@ -122,6 +122,10 @@ pub fn refine_from_prediction(
         matches = observations.len(),
         from_prediction = from_prediction.as_ref().map_or(0, |r| inlier_count(&r.1)),
         from_ransac = from_fallback.as_ref().map_or(0, |r| inlier_count(&r.1)),
+        apart_m = from_prediction
+            .as_ref()
+            .zip(from_fallback.as_ref())
+            .map(|(a, b)| (a.0.inverse() * b.0).translation.vector.norm()),
         "no majority at the prediction: the larger consensus wins"
     );
     [from_prediction, from_fallback]
