@@ -42,6 +42,9 @@ impl Tracker {
             // poses half a metre off on the shaken sim sequences.
             return self.relocalized(camera, data);
         }
+        // Every local-map pass of this frame matches the same points: the map
+        // does not change while the frame is located.
+        let local = self.local_map_points();
         let radius = self.cfg.search_radius_px;
         // Without a velocity (just started or relocalized) the window is wider.
         let (predicted, window) = match self.velocity {
@@ -53,7 +56,7 @@ impl Tracker {
             matches: Vec::new(),
         };
         let by_local_map = || {
-            self.track_local_map(camera, data, predicted, window, true)
+            self.track_local_map(camera, data, &local, predicted, window, true)
                 .map(|l| {
                     let n = l.matches.len();
                     (l, n, TrackState::Tracked)
@@ -69,7 +72,7 @@ impl Tracker {
         // the frame's matches to map points are what a keyframe made from it
         // shares with the others, without which local BA cannot place it.
         let in_local_map = |world: Isometry3<f64>, inliers: usize, state: TrackState| match self
-            .track_local_map(camera, data, world, radius, false)
+            .track_local_map(camera, data, &local, world, radius, false)
         {
             Some(l) => {
                 let n = l.matches.len();
@@ -138,20 +141,12 @@ impl Tracker {
         &self,
         camera: &Camera,
         data: &FrameData,
+        ids: &[usize],
         predicted: Isometry3<f64>,
         radius: f64,
         widen: bool,
     ) -> Option<Located> {
         let cam = Pinhole::of(camera);
-        let refs: Vec<&[Option<usize>]> = self
-            .keyframes
-            .iter()
-            .map(|k| k.point_ids.as_slice())
-            .collect();
-        let local = self
-            .map
-            .local_keyframes(&refs, self.reference, &self.loop_links);
-        let ids = self.map.seen_by(&refs, &local);
         let frame = FrameKeypoints {
             undistorted: &data.undistorted,
             bits: &data.features.bits,
@@ -167,7 +162,7 @@ impl Tracker {
                 &cam,
                 &predicted_from_world,
                 &self.map.points,
-                &ids,
+                ids,
                 &frame,
                 r,
             )
@@ -241,9 +236,22 @@ impl Tracker {
         // off, and its ratio test lost the ambiguous ones: matched again in
         // the usual window around the pose found.
         Some(
-            self.track_local_map(camera, data, world, radius, false)
+            self.track_local_map(camera, data, ids, world, radius, false)
                 .unwrap_or(located),
         )
+    }
+
+    /// The ids of the points the reference keyframe's local keyframes see.
+    fn local_map_points(&self) -> Vec<usize> {
+        let refs: Vec<&[Option<usize>]> = self
+            .keyframes
+            .iter()
+            .map(|k| k.point_ids.as_slice())
+            .collect();
+        let local = self
+            .map
+            .local_keyframes(&refs, self.reference, &self.loop_links);
+        self.map.seen_by(&refs, &local)
     }
 
     /// PnP RANSAC on `(map point, keypoint)` matches, in undistorted pixels
@@ -395,18 +403,10 @@ mod tests {
     use super::*;
     use crate::localize::descriptor_match::Descriptor;
     use rand::{Rng, SeedableRng};
+    use semlink_proto::Intrinsics;
 
     fn camera() -> Camera {
-        Camera {
-            fx: 525.0,
-            fy: 525.0,
-            cx: 319.5,
-            cy: 239.5,
-            dist: [0.0; 5],
-            depth_scale: 5000.0,
-            width: 640,
-            height: 480,
-        }
+        Camera::new(&Intrinsics::tum_freiburg1(), 640, 480).without_distortion()
     }
 
     /// A keyframe's `n` points 1.5–3 m in front, seen again from a camera
