@@ -17,8 +17,6 @@ pub struct Camera {
     pub depth_scale: f64,
     pub width: u32,
     pub height: u32,
-    /// Seconds from the first row's exposure to the last's (0: global shutter).
-    pub rolling_shutter_s: f64,
 }
 
 impl Camera {
@@ -40,7 +38,6 @@ impl Camera {
             },
             width,
             height,
-            rolling_shutter_s: k.rolling_shutter_s,
         }
     }
 
