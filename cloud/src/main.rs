@@ -153,6 +153,11 @@ enum Command {
         /// motion-only BA with the frame's depth, for comparison.
         #[arg(long)]
         no_motion_ba: bool,
+        /// The colour camera's rolling-shutter readout (first row to last), ms,
+        /// instead of the dump's (`rolling_shutter_ms` in its camera.txt; TUM
+        /// freiburg1: 25); 0 tracks the frames as a global shutter's.
+        #[arg(long, value_parser = readout_ms)]
+        rolling_shutter_ms: Option<f64>,
         #[arg(long)]
         json: bool,
     },
@@ -174,6 +179,17 @@ enum Command {
     /// An offline tool (see below): run by `semlink-cloud-tools` beside this binary.
     #[command(external_subcommand)]
     Tool(Vec<OsString>),
+}
+
+/// `--rolling-shutter-ms`: a readout within what a header may declare.
+fn readout_ms(v: &str) -> Result<f64, String> {
+    let ms: f64 = v.parse().map_err(|e| format!("{e}"))?;
+    let max = semlink_proto::convert::MAX_ROLLING_SHUTTER_S * 1000.0;
+    if (0.0..=max).contains(&ms) {
+        Ok(ms)
+    } else {
+        Err(format!("must be 0 ..= {max} ms"))
+    }
 }
 
 fn main() -> Result<()> {
@@ -201,6 +217,7 @@ fn main() -> Result<()> {
             local_ba,
             keyframe_first,
             no_motion_ba,
+            rolling_shutter_ms,
             json,
         } => {
             let selection = FrameSelection {
@@ -218,6 +235,7 @@ fn main() -> Result<()> {
                 local_ba,
                 local_map_first: !keyframe_first,
                 motion_only_ba: !no_motion_ba,
+                rolling_shutter_s: rolling_shutter_ms.map(|ms| ms / 1000.0),
                 ..TrackerConfig::default()
             };
             let report = ColourPath::new(codec, jpeg_quality, &learned, &h264)

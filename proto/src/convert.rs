@@ -23,7 +23,20 @@ pub struct Intrinsics {
     pub distortion: Vec<f64>,
     /// Depth units per metre.
     pub depth_scale: f64,
+    /// Rolling shutter: seconds from the first row's exposure to the last's
+    /// (0: global shutter, or unknown).
+    pub rolling_shutter_s: f64,
 }
+
+/// The longest rolling-shutter readout a header may declare: a frame's rows
+/// read out over more than 0.1 s is no video camera (10 fps at the slowest).
+pub const MAX_ROLLING_SHUTTER_S: f64 = 0.1;
+
+/// Kinect v1's colour camera reads its rows out over most of a 33 ms frame.
+/// fr1/rpy (TUM strides 1–4, raw and JPEG) tracks with a mean ATE of 2.5 /
+/// 2.2 / 2.4 cm at 15 / 25 / 33 ms against 3.9 cm as a global shutter, and
+/// overshoots at 40 ms (3.8 cm): any value in 15–33 ms takes most of the gain.
+pub const KINECT_V1_ROLLING_SHUTTER_S: f64 = 0.025;
 
 impl Intrinsics {
     /// TUM RGB-D freiburg1 (Kinect v1), as published with the dataset.
@@ -35,6 +48,7 @@ impl Intrinsics {
             cy: 255.3,
             distortion: vec![0.2624, -0.9531, -0.0054, 0.0026, 1.1633],
             depth_scale: 5000.0,
+            rolling_shutter_s: KINECT_V1_ROLLING_SHUTTER_S,
         }
     }
 }
@@ -48,6 +62,7 @@ impl From<&Intrinsics> for pb::CameraIntrinsics {
             cy: k.cy,
             distortion: k.distortion.clone(),
             depth_scale: k.depth_scale,
+            rolling_shutter_s: k.rolling_shutter_s,
         }
     }
 }
@@ -82,6 +97,18 @@ impl TryFrom<&pb::CameraIntrinsics> for Intrinsics {
             cy: finite("intrinsics.cy", k.cy)?,
             distortion: k.distortion.clone(),
             depth_scale: positive("intrinsics.depth_scale", k.depth_scale)?,
+            rolling_shutter_s: readout("intrinsics.rolling_shutter_s", k.rolling_shutter_s)?,
+        })
+    }
+}
+
+fn readout(field: &'static str, v: f64) -> Result<f64, ProtoError> {
+    if (0.0..=MAX_ROLLING_SHUTTER_S).contains(&v) {
+        Ok(v)
+    } else {
+        Err(ProtoError::Invalid {
+            field,
+            why: format!("must be 0 ..= {MAX_ROLLING_SHUTTER_S} s, got {v}"),
         })
     }
 }
@@ -125,6 +152,25 @@ mod tests {
         wire.fx = f64::NAN;
         let err = Intrinsics::try_from(&wire).unwrap_err();
         assert!(err.to_string().contains("intrinsics.fx"), "{err}");
+    }
+
+    #[test]
+    fn a_rolling_shutter_is_a_readout_time_within_its_limit() {
+        let mut wire = pb::CameraIntrinsics::from(&Intrinsics::tum_freiburg1());
+        // A header from before the field: a global shutter.
+        wire.rolling_shutter_s = 0.0;
+        assert_eq!(
+            Intrinsics::try_from(&wire).map(|k| k.rolling_shutter_s),
+            Ok(0.0)
+        );
+        for bad in [-0.001, f64::NAN, f64::INFINITY, 2.0 * MAX_ROLLING_SHUTTER_S] {
+            wire.rolling_shutter_s = bad;
+            let err = Intrinsics::try_from(&wire).unwrap_err();
+            assert!(
+                err.to_string().contains("rolling_shutter_s"),
+                "{bad}: {err}"
+            );
+        }
     }
 
     #[test]

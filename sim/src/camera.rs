@@ -41,6 +41,8 @@ impl Camera {
             cy: self.cy,
             distortion: Vec::new(),
             depth_scale: DEPTH_SCALE,
+            // The renderer exposes every row at the frame's pose.
+            rolling_shutter_s: 0.0,
         }
     }
 

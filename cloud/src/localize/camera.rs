@@ -17,6 +17,8 @@ pub struct Camera {
     pub depth_scale: f64,
     pub width: u32,
     pub height: u32,
+    /// Seconds from the first row's exposure to the last's (0: global shutter).
+    pub rolling_shutter_s: f64,
 }
 
 impl Camera {
@@ -38,6 +40,7 @@ impl Camera {
             },
             width,
             height,
+            rolling_shutter_s: k.rolling_shutter_s,
         }
     }
 

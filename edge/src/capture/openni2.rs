@@ -112,6 +112,8 @@ fn intrinsics_of(stream: &Stream, width: u32, height: u32) -> EdgeResult<Intrins
         distortion: Vec::new(),
         // PIXEL_FORMAT_DEPTH_1_MM.
         depth_scale: 1000.0,
+        // OpenNI2 does not say; a camera.txt beside a recording can.
+        rolling_shutter_s: 0.0,
     })
 }
 

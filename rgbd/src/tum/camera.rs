@@ -1,8 +1,10 @@
 //! `camera.txt`: the intrinsics of a dump, `fx F fy F cx F cy F depth_scale F`
-//! (optionally `k1 k2 p1 p2 k3`), anything after `(` or `#` a comment.
+//! (optionally `k1 k2 p1 p2 k3`, and `rolling_shutter_ms F`: the colour
+//! camera's row readout time), anything after `(` or `#` a comment.
 
 use std::path::Path;
 
+use semlink_proto::convert::MAX_ROLLING_SHUTTER_S;
 use semlink_proto::Intrinsics;
 
 use crate::{RgbdError, RgbdResult};
@@ -26,6 +28,7 @@ pub fn read_camera_file(path: &Path) -> RgbdResult<Intrinsics> {
         cy: 0.0,
         distortion: Vec::new(),
         depth_scale: 5000.0,
+        rolling_shutter_s: 0.0,
     };
     let mut dist = [0.0f64; 5];
     let mut has_dist = false;
@@ -39,6 +42,7 @@ pub fn read_camera_file(path: &Path) -> RgbdResult<Intrinsics> {
             "cx" => k.cx = v,
             "cy" => k.cy = v,
             "depth_scale" => k.depth_scale = v,
+            "rolling_shutter_ms" => k.rolling_shutter_s = v / 1000.0,
             name => {
                 let slot = ["k1", "k2", "p1", "p2", "k3"]
                     .iter()
@@ -55,6 +59,12 @@ pub fn read_camera_file(path: &Path) -> RgbdResult<Intrinsics> {
     if !(k.fx > 0.0 && k.fy > 0.0 && k.depth_scale > 0.0) {
         return Err(err("fx, fy and depth_scale must be given and > 0".into()));
     }
+    if !(0.0..=MAX_ROLLING_SHUTTER_S).contains(&k.rolling_shutter_s) {
+        return Err(err(format!(
+            "rolling_shutter_ms must be 0 ..= {} ms",
+            MAX_ROLLING_SHUTTER_S * 1e3
+        )));
+    }
     Ok(k)
 }
 
@@ -66,6 +76,12 @@ pub(crate) fn camera_file_text(k: &Intrinsics) -> String {
     );
     for (name, v) in ["k1", "k2", "p1", "p2", "k3"].iter().zip(&k.distortion) {
         s.push_str(&format!(" {name} {v}"));
+    }
+    if k.rolling_shutter_s > 0.0 {
+        s.push_str(&format!(
+            " rolling_shutter_ms {}",
+            k.rolling_shutter_s * 1e3
+        ));
     }
     s.push('\n');
     s
@@ -83,6 +99,26 @@ mod tests {
         let k = read_camera_file(&p).unwrap();
         assert_eq!((k.fx, k.cx, k.depth_scale), (585.0, 320.0, 5000.0));
         assert!(k.distortion.is_empty());
+        assert_eq!(k.rolling_shutter_s, 0.0);
+    }
+
+    #[test]
+    fn reads_a_rolling_shutter_and_refuses_one_beyond_the_limit() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("camera.txt");
+        std::fs::write(
+            &p,
+            "fx 525 fy 525 cx 319.5 cy 239.5 depth_scale 1000 rolling_shutter_ms 30\n",
+        )
+        .unwrap();
+        assert!((read_camera_file(&p).unwrap().rolling_shutter_s - 0.030).abs() < 1e-12);
+        std::fs::write(
+            &p,
+            "fx 525 fy 525 cx 319.5 cy 239.5 depth_scale 1000 rolling_shutter_ms 500\n",
+        )
+        .unwrap();
+        let err = read_camera_file(&p).unwrap_err().to_string();
+        assert!(err.contains("rolling_shutter_ms"), "{err}");
     }
 
     #[test]

@@ -83,6 +83,7 @@ mod tests {
             cy: 24.0,
             distortion: vec![],
             depth_scale: 5000.0,
+            rolling_shutter_s: 0.0,
         };
         let depth = DepthImage::from_pixel(64, 48, image::Luma([10_000]));
         let s = surfels(&depth, &k, 4, 2);
@@ -102,6 +103,7 @@ mod tests {
             cy: 24.0,
             distortion: vec![],
             depth_scale: 5000.0,
+            rolling_shutter_s: 0.0,
         };
         let mut depth = DepthImage::from_pixel(64, 48, image::Luma([10_000]));
         for v in 0..48 {

@@ -48,6 +48,9 @@ pub struct TrackerConfig {
     /// depth) it made ATE worse (4.3 cm against 2.6 cm). ICP alone still
     /// tracks the frames where colour gives too few matches.
     pub icp_refine: bool,
+    /// The colour camera's row readout time, seconds, instead of the one its
+    /// intrinsics declare (`Some(0.0)`: track it as a global shutter).
+    pub rolling_shutter_s: Option<f64>,
 }
 
 impl Default for TrackerConfig {
@@ -76,6 +79,7 @@ impl Default for TrackerConfig {
             motion_only_ba: true,
             loop_closure: true,
             icp_refine: false,
+            rolling_shutter_s: None,
         }
     }
 }

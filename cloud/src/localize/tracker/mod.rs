@@ -37,13 +37,14 @@ mod loop_closer;
 pub mod map_points;
 mod pose_refine;
 mod relocalize;
+pub mod rolling_shutter;
 
 pub use config::TrackerConfig;
 pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
-use super::camera::{Camera, UndistortGrid};
+use super::camera::{Camera, Pinhole, UndistortGrid};
 use super::features::{CvResult, Features, OrbExtractor};
 use super::icp::Surface;
 use super::trajectory::StampedPose;
@@ -267,10 +268,11 @@ impl Tracker {
         if valid * 20 < frame.depth.as_raw().len() {
             return self.lose(stamp, format!("no depth ({valid} valid pixels)"), started);
         }
-        let data = match self.frame_data(&camera, &grid, frame) {
+        let mut data = match self.frame_data(&camera, &grid, frame) {
             Ok(d) => d,
             Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
         };
+        self.to_middle_row(&camera, &mut data);
         tracing::trace!(
             keypoints = data.undistorted.len(),
             ms = started.elapsed().as_secs_f64() * 1e3,
@@ -289,8 +291,12 @@ impl Tracker {
         intrinsics: &Intrinsics,
         frame: &RgbdFrame,
     ) -> (Camera, Arc<UndistortGrid>) {
+        let readout = self.cfg.rolling_shutter_s;
         let (camera, grid) = self.camera.get_or_insert_with(|| {
-            let c = Camera::new(intrinsics, frame.width(), frame.height());
+            let mut c = Camera::new(intrinsics, frame.width(), frame.height());
+            if let Some(s) = readout {
+                c.rolling_shutter_s = s;
+            }
             let grid = Arc::new(UndistortGrid::new(&c));
             (c, grid)
         });
@@ -441,6 +447,30 @@ impl Tracker {
             && (inliers as f64)
                 < self.cfg.keyframe_inlier_ratio * kf.reference_inliers.max(1) as f64;
         moved || weak
+    }
+
+    /// A rolling-shutter camera's keypoints, turned to its middle row's time by
+    /// the motion model's angular rate ([`rolling_shutter`]); as they are for a
+    /// global shutter, or without a motion model (the first frame, after a lost
+    /// one).
+    fn to_middle_row(&self, camera: &Camera, data: &mut FrameData) {
+        let (Some(v), [.., before, last]) = (self.velocity, self.frames.as_slice()) else {
+            return;
+        };
+        let dt = last.stamp_ns.saturating_sub(before.stamp_ns) as f64 * 1e-9;
+        if camera.rolling_shutter_s <= 0.0 || dt <= 0.0 || self.was_lost {
+            return;
+        }
+        rolling_shutter::to_middle_row(
+            &Pinhole::of(camera),
+            data.features.keypoints.iter().map(|k| k.y),
+            &mut data.undistorted,
+            &mut data.points,
+            v.rotation.scaled_axis() / dt,
+            camera.rolling_shutter_s,
+            camera.height,
+        );
+        data.grid = KeypointGrid::new(&data.undistorted, camera.width, camera.height);
     }
 
     fn frame_data(
