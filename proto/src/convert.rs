@@ -51,6 +51,34 @@ impl Intrinsics {
             rolling_shutter_s: KINECT_V1_ROLLING_SHUTTER_S,
         }
     }
+
+    /// TUM RGB-D freiburg2 (another Kinect v1), as published with the dataset.
+    pub fn tum_freiburg2() -> Self {
+        Self {
+            fx: 520.9,
+            fy: 521.0,
+            cx: 325.1,
+            cy: 249.7,
+            distortion: vec![0.2312, -0.7849, -0.0033, -0.0001, 0.9172],
+            depth_scale: 5000.0,
+            rolling_shutter_s: KINECT_V1_ROLLING_SHUTTER_S,
+        }
+    }
+
+    /// TUM RGB-D freiburg3 (an Asus Xtion), as published with the dataset: its
+    /// colour images come undistorted. Its readout is not published, and too
+    /// long a readout costs more than none (README, localization): none.
+    pub fn tum_freiburg3() -> Self {
+        Self {
+            fx: 535.4,
+            fy: 539.2,
+            cx: 320.1,
+            cy: 247.6,
+            distortion: Vec::new(),
+            depth_scale: 5000.0,
+            rolling_shutter_s: 0.0,
+        }
+    }
 }
 
 impl From<&Intrinsics> for pb::CameraIntrinsics {

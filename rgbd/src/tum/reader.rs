@@ -149,8 +149,9 @@ impl TumDump {
     }
 }
 
-/// TUM sequences name their bag in the `rgb.txt` header; freiburg1 intrinsics
-/// are the ones TUM publishes for that camera.
+/// TUM sequences name their bag in the `rgb.txt` header (`# file:
+/// 'rgbd_dataset_freiburg2_xyz.bag'`); each freiburg camera's intrinsics are
+/// the ones TUM publishes for it.
 fn known_camera_from_header(rgb_list: &Path) -> Option<Intrinsics> {
     let text = std::fs::read_to_string(rgb_list).ok()?;
     let header: String = text
@@ -158,7 +159,14 @@ fn known_camera_from_header(rgb_list: &Path) -> Option<Intrinsics> {
         .take_while(|l| l.starts_with('#'))
         .collect::<Vec<_>>()
         .join("\n");
-    header.contains("freiburg1").then(Intrinsics::tum_freiburg1)
+    [
+        ("freiburg1", Intrinsics::tum_freiburg1 as fn() -> Intrinsics),
+        ("freiburg2", Intrinsics::tum_freiburg2),
+        ("freiburg3", Intrinsics::tum_freiburg3),
+    ]
+    .into_iter()
+    .find(|(name, _)| header.contains(name))
+    .map(|(_, camera)| camera())
 }
 
 /// 8-bit colour: PNG (RGB or RGBA) or JPEG.
@@ -199,4 +207,30 @@ fn decode_image(path: &Path, bytes: &[u8]) -> RgbdResult<DynamicImage> {
         path: path.to_path_buf(),
         why: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_freiburg_camera_is_recognised_from_its_bag_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let list = dir.path().join("rgb.txt");
+        let with_bag = |bag: &str| {
+            let text =
+                format!("# color images\n# file: '{bag}'\n# timestamp filename\n1.0 rgb/1.png\n");
+            std::fs::write(&list, text).unwrap();
+            known_camera_from_header(&list)
+        };
+        let fr1 = with_bag("rgbd_dataset_freiburg1_rpy.bag").expect("fr1");
+        assert_eq!(fr1, Intrinsics::tum_freiburg1());
+        assert!(fr1.rolling_shutter_s > 0.0, "a Kinect v1 rolls");
+        let fr2 = with_bag("rgbd_dataset_freiburg2_xyz.bag").expect("fr2");
+        assert_eq!((fr2.fx, fr2.cy), (520.9, 249.7));
+        assert_eq!(fr2.rolling_shutter_s, fr1.rolling_shutter_s);
+        let fr3 = with_bag("rgbd_dataset_freiburg3_long_office_household.bag").expect("fr3");
+        assert_eq!((fr3.fx, fr3.distortion.len()), (535.4, 0));
+        assert!(with_bag("my_robot.bag").is_none());
+    }
 }

@@ -23,7 +23,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Point2, Point3};
+use nalgebra::{Isometry3, Point2, Point3, Vector3};
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
@@ -130,6 +130,11 @@ pub struct Tracker {
     /// The camera's motion over the last frame (previous camera from current),
     /// `None` after a lost frame.
     velocity: Option<Isometry3<f64>>,
+    /// The camera's angular velocity over the last frame (rad/s, camera
+    /// frame), with `velocity`: rolling-shutter compensation's rate.
+    angular_rate: Option<Vector3<f64>>,
+    /// The last tracked (or seed) frame's colour stamp.
+    last_stamp_ns: Option<u64>,
     /// The last tracked frame's depth surface: depth-only tracking's second
     /// reference, nearer than the keyframe's after a fast turn.
     last_surface: Option<Arc<Surface>>,
@@ -190,6 +195,8 @@ impl Tracker {
             reference: 0,
             last_relative: Isometry3::identity(),
             velocity: None,
+            angular_rate: None,
+            last_stamp_ns: None,
             last_surface: None,
             was_lost: false,
             frames: Vec::new(),
@@ -238,6 +245,7 @@ impl Tracker {
 
     fn lose(&mut self, stamp_ns: u64, why: String, started: Instant) -> TrackOutput {
         self.velocity = None;
+        self.angular_rate = None;
         self.last_surface = None;
         self.lost.push(LostFrame {
             stamp_ns,
@@ -310,6 +318,7 @@ impl Tracker {
             return self.lose(stamp, format!("too few features to start ({n})"), started);
         }
         self.add_keyframe(stamp, Isometry3::identity(), data, &[], None);
+        self.last_stamp_ns = Some(stamp);
         self.frames.push(FrameRecord {
             stamp_ns: stamp,
             keyframe: 0,
@@ -349,6 +358,7 @@ impl Tracker {
         };
         let pose = renormalized(world_from_camera);
         self.add_keyframe(frame.rgb_stamp_ns, pose, data, &[], None);
+        self.last_stamp_ns = Some(frame.rgb_stamp_ns);
         self.reference = 0;
         self.last_relative = Isometry3::identity();
         true
@@ -373,6 +383,14 @@ impl Tracker {
         self.last_surface = Some(Arc::clone(&data.surface));
         let world = renormalized(located.world_from_camera);
         self.velocity = (state != TrackState::Relocalized).then(|| last_world.inverse() * world);
+        let dt = self
+            .last_stamp_ns
+            .map_or(0.0, |last| stamp.saturating_sub(last) as f64 * 1e-9);
+        self.angular_rate = self
+            .velocity
+            .filter(|_| dt > 0.0)
+            .map(|v| v.rotation.scaled_axis() / dt);
+        self.last_stamp_ns = Some(stamp);
         self.was_lost = false;
         let reference = self.reference_for(&located.matches);
         self.reference = reference;
@@ -454,11 +472,10 @@ impl Tracker {
     /// global shutter, or without a motion model (the first frame, after a lost
     /// one).
     fn to_middle_row(&self, camera: &Camera, data: &mut FrameData) {
-        let (Some(v), [.., before, last]) = (self.velocity, self.frames.as_slice()) else {
+        let Some(rate) = self.angular_rate else {
             return;
         };
-        let dt = last.stamp_ns.saturating_sub(before.stamp_ns) as f64 * 1e-9;
-        if camera.rolling_shutter_s <= 0.0 || dt <= 0.0 || self.was_lost {
+        if camera.rolling_shutter_s <= 0.0 || self.was_lost {
             return;
         }
         rolling_shutter::to_middle_row(
@@ -466,7 +483,7 @@ impl Tracker {
             data.features.keypoints.iter().map(|k| k.y),
             &mut data.undistorted,
             &mut data.points,
-            v.rotation.scaled_axis() / dt,
+            rate,
             camera.rolling_shutter_s,
             camera.height,
         );
