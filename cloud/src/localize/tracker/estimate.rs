@@ -31,11 +31,15 @@ const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
 
 impl Tracker {
     /// The frame's pose, its map-point matches, inliers and how it was found.
+    /// `motion` is the camera's motion over the frame (previous camera from
+    /// current) the prediction assumes: the motion model's, or `None` (a wider
+    /// window around the last pose).
     pub(super) fn locate(
         &self,
         camera: &Camera,
         data: &FrameData,
         last_world: Isometry3<f64>,
+        motion: Option<Isometry3<f64>>,
     ) -> Option<(Located, usize, TrackState)> {
         if self.was_lost {
             // Tracking from where the camera was before it got lost accepted
@@ -47,7 +51,7 @@ impl Tracker {
         let local = self.local_map_points();
         let radius = self.cfg.search_radius_px;
         // Without a velocity (just started or relocalized) the window is wider.
-        let (predicted, window) = match self.velocity {
+        let (predicted, window) = match motion {
             Some(v) => (last_world * v, radius),
             None => (last_world, 2.0 * radius),
         };

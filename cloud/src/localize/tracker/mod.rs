@@ -44,12 +44,13 @@ pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::thumbnail;
 
-use super::camera::{Camera, Pinhole, UndistortGrid};
+use super::camera::{Camera, UndistortGrid};
 use super::features::{CvResult, Features, OrbExtractor};
 use super::icp::Surface;
 use super::trajectory::StampedPose;
 use guided_match::KeypointGrid;
 use map_points::MapPoints;
+use rolling_shutter::SensorKeypoints;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -154,6 +155,9 @@ const MIN_KEYFRAME_FEATURES: usize = 50;
 /// What one frame brings to the tracker.
 struct FrameData {
     features: Features,
+    /// The keypoints as the sensor read them, kept for a camera with a
+    /// rolling shutter: `undistorted` and `points` are them compensated.
+    sensor: Option<SensorKeypoints>,
     undistorted: Vec<Point2<f64>>,
     grid: KeypointGrid,
     points: Vec<Option<Point3<f64>>>,
@@ -280,7 +284,9 @@ impl Tracker {
             Ok(d) => d,
             Err(e) => return self.lose(stamp, format!("feature extraction failed: {e}"), started),
         };
-        self.to_middle_row(&camera, &mut data);
+        if let Some(rate) = self.angular_rate.filter(|_| !self.was_lost) {
+            self.to_middle_row(&camera, &mut data, rate);
+        }
         tracing::trace!(
             keypoints = data.undistorted.len(),
             ms = started.elapsed().as_secs_f64() * 1e3,
@@ -368,11 +374,15 @@ impl Tracker {
         &mut self,
         camera: &Camera,
         stamp: u64,
-        data: FrameData,
+        mut data: FrameData,
         started: Instant,
     ) -> TrackOutput {
         let last_world = self.keyframes[self.reference].pose * self.last_relative;
-        let Some((located, inliers, state)) = self.locate(camera, &data, last_world) else {
+        let mut found = self.locate(camera, &data, last_world, self.velocity);
+        if let Some(again) = self.recompensated(camera, stamp, &mut data, last_world, &found) {
+            found = Some(again);
+        }
+        let Some((located, inliers, state)) = found else {
             let n = data.features.len();
             let why = format!("tracking lost ({n} features; no keyframe verifies)");
             // A frame refused for its input (no depth) says nothing of where
@@ -467,29 +477,6 @@ impl Tracker {
         moved || weak
     }
 
-    /// A rolling-shutter camera's keypoints, turned to its middle row's time by
-    /// the motion model's angular rate ([`rolling_shutter`]); as they are for a
-    /// global shutter, or without a motion model (the first frame, after a lost
-    /// one).
-    fn to_middle_row(&self, camera: &Camera, data: &mut FrameData) {
-        let Some(rate) = self.angular_rate else {
-            return;
-        };
-        if camera.rolling_shutter_s <= 0.0 || self.was_lost {
-            return;
-        }
-        rolling_shutter::to_middle_row(
-            &Pinhole::of(camera),
-            data.features.keypoints.iter().map(|k| k.y),
-            &mut data.undistorted,
-            &mut data.points,
-            rate,
-            camera.rolling_shutter_s,
-            camera.height,
-        );
-        data.grid = KeypointGrid::new(&data.undistorted, camera.width, camera.height);
-    }
-
     fn frame_data(
         &mut self,
         camera: &Camera,
@@ -498,7 +485,7 @@ impl Tracker {
     ) -> CvResult<FrameData> {
         let gray = image::imageops::grayscale(&frame.rgb);
         let features = self.orb.extract(&gray)?;
-        let points = features
+        let points: Vec<Option<Point3<f64>>> = features
             .keypoints
             .iter()
             .map(|k| {
@@ -516,7 +503,12 @@ impl Tracker {
             .iter()
             .map(|k| camera.undistort_pixel(k))
             .collect();
+        let sensor = (camera.rolling_shutter_s > 0.0).then(|| SensorKeypoints {
+            undistorted: undistorted.clone(),
+            points: points.clone(),
+        });
         Ok(FrameData {
+            sensor,
             grid: KeypointGrid::new(&undistorted, frame.width(), frame.height()),
             undistorted,
             features,

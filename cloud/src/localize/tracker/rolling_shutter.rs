@@ -12,9 +12,96 @@
 //! readout is under a millimetre. Written by hand: a rotation per keypoint, on
 //! what the tracker already has.
 
-use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point2, Point3, UnitQuaternion, Vector3};
 
-use crate::localize::camera::Pinhole;
+use super::{FrameData, Located, TrackState, Tracker};
+use crate::localize::camera::{Camera, Pinhole};
+use crate::localize::tracker::guided_match::KeypointGrid;
+
+/// The motion model's rate is the last frame's; in a turn that speeds up,
+/// slows down or reverses (fr1/rpy's rocking) the frame's own rate, from the
+/// pose it was located at, differs by more than this (rad/s), and the frame is
+/// compensated again by its own rate and located again from that pose. On
+/// TUM fr1/rpy (strides 1-4, raw and JPEG) the mean ATE was 2.13 cm without
+/// the second pass, 1.54 above 0.3 rad/s and 1.46 above 0.1 (0.05 and 0 no
+/// better than 0.1); at 0.1 it runs on 97 of stride 1's 99 tracked frames:
+/// the rocking changes the rate all the time.
+pub(super) const RECOMPENSATE_RATE_CHANGE_RAD_S: f64 = 0.1;
+
+/// A frame's keypoints as the sensor read them (undistorted, not yet turned
+/// to the middle row), so that a second compensation starts from them rather
+/// than compounding the first.
+pub(super) struct SensorKeypoints {
+    pub undistorted: Vec<Point2<f64>>,
+    pub points: Vec<Option<Point3<f64>>>,
+}
+
+impl Tracker {
+    /// A rolling-shutter camera's keypoints turned to its middle row's time
+    /// at `rate` (rad/s, camera frame); a global shutter's (no sensor copies)
+    /// are left as they are.
+    pub(super) fn to_middle_row(&self, camera: &Camera, data: &mut FrameData, rate: Vector3<f64>) {
+        let Some(sensor) = &data.sensor else {
+            return;
+        };
+        data.undistorted.clone_from(&sensor.undistorted);
+        data.points.clone_from(&sensor.points);
+        to_middle_row(
+            &Pinhole::of(camera),
+            data.features.keypoints.iter().map(|k| k.y),
+            &mut data.undistorted,
+            &mut data.points,
+            rate,
+            camera.rolling_shutter_s,
+            camera.height,
+        );
+        data.grid = KeypointGrid::new(&data.undistorted, camera.width, camera.height);
+    }
+
+    /// The frame located again when its own rate, from the pose `found`,
+    /// differs from the motion model's by more than
+    /// [`RECOMPENSATE_RATE_CHANGE_RAD_S`]: its keypoints compensated by that
+    /// rate, the prediction the pose found. `None` (and `data` as it was)
+    /// when there is nothing to redo or the second try fails.
+    pub(super) fn recompensated(
+        &self,
+        camera: &Camera,
+        stamp: u64,
+        data: &mut FrameData,
+        last_world: Isometry3<f64>,
+        found: &Option<(Located, usize, TrackState)>,
+    ) -> Option<(Located, usize, TrackState)> {
+        let (located, _, state) = found.as_ref()?;
+        // A relocalized pose is not a motion from the last frame.
+        if data.sensor.is_none() || self.was_lost || *state == TrackState::Relocalized {
+            return None;
+        }
+        // No rate yet (the first frame after the first keyframe, or after
+        // a relocalization): the frame went uncompensated, as at rest.
+        let used = self.angular_rate.unwrap_or_else(Vector3::zeros);
+        let dt = stamp.checked_sub(self.last_stamp_ns?)? as f64 * 1e-9;
+        if dt <= 0.0 {
+            return None;
+        }
+        let motion = last_world.inverse() * located.world_from_camera;
+        let own = motion.rotation.scaled_axis() / dt;
+        let change = (own - used).norm();
+        if change <= RECOMPENSATE_RATE_CHANGE_RAD_S {
+            return None;
+        }
+        self.to_middle_row(camera, data, own);
+        let again = self.locate(camera, data, last_world, Some(motion));
+        tracing::trace!(
+            change,
+            located = again.is_some(),
+            "compensated again by the frame's own rate"
+        );
+        if again.is_none() {
+            self.to_middle_row(camera, data, used);
+        }
+        again
+    }
+}
 
 /// Turns the keypoints (undistorted pixels, with the distorted pixel rows the
 /// sensor read them at) and their 3D points into the camera at the middle row's
@@ -149,5 +236,82 @@ mod tests {
             .map(|(a, b)| (a - b).norm())
             .fold(0.0f64, f64::max);
         assert!(moved < 1e-9, "moved {moved} px");
+    }
+
+    /// A frame compensated by the motion model's rate, then again by its own:
+    /// the second starts from the sensor's keypoints, so it ends where one
+    /// compensation by the right rate would, not compounded with the first.
+    #[test]
+    fn a_second_compensation_starts_from_the_sensor_keypoints() {
+        use std::sync::Arc;
+
+        use semlink_proto::Intrinsics;
+        use semlink_rgbd::DepthImage;
+
+        use crate::localize::camera::UndistortGrid;
+        use crate::localize::features::Features;
+        use crate::localize::icp::Surface;
+        use crate::localize::tracker::TrackerConfig;
+
+        let camera = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480).without_distortion();
+        assert!(camera.rolling_shutter_s > 0.0);
+        let cam = Pinhole::of(&camera);
+        let scene: Vec<Point3<f64>> = (0..150)
+            .map(|i| {
+                let f = f64::from(i);
+                Point3::new(
+                    (f * 0.53).sin(),
+                    (f * 0.29).cos() * 0.6,
+                    2.0 + (f * 0.17).cos(),
+                )
+            })
+            .collect();
+        let rate = Vector3::new(-0.6, 1.1, 0.1);
+        let (_, px, pts) = rolling_view(&cam, &scene, rate, camera.rolling_shutter_s);
+        let n = px.len();
+        let frame = |sensor: Option<SensorKeypoints>| FrameData {
+            features: Features {
+                keypoints: px.clone(),
+                levels: vec![0; n],
+                bits: vec![[0; 32]; n],
+            },
+            sensor,
+            undistorted: px.clone(),
+            grid: KeypointGrid::new(&px, 640, 480),
+            points: pts.clone(),
+            surface: Arc::new(Surface::from_depth(
+                &camera,
+                &UndistortGrid::new(&camera),
+                &DepthImage::new(640, 480),
+                4.0,
+            )),
+            thumbnail: Vec::new(),
+        };
+        let tracker = Tracker::new(TrackerConfig::default()).expect("a tracker");
+        let mut data = frame(Some(SensorKeypoints {
+            undistorted: px.clone(),
+            points: pts.clone(),
+        }));
+        // The last frame's rate: the turn has since reversed about x.
+        tracker.to_middle_row(&camera, &mut data, Vector3::new(0.6, 0.8, 0.1));
+        let error = |data: &FrameData| {
+            data.undistorted
+                .iter()
+                .zip(&scene)
+                .filter_map(|(q, p)| Some((cam.project(p)? - q).norm()))
+                .fold(0.0f64, f64::max)
+        };
+        let first = error(&data);
+        assert!(first > 2.0, "the wrong rate left {first} px");
+        tracker.to_middle_row(&camera, &mut data, rate);
+        let second = error(&data);
+        assert!(second < 0.05, "{second} px left of {first}");
+        for (q, p) in data.points.iter().zip(&scene) {
+            assert!((q.expect("a point") - p).norm() < 1e-4);
+        }
+        // A global shutter's frame (no sensor copies) is left as it is.
+        let mut global = frame(None);
+        tracker.to_middle_row(&camera, &mut global, rate);
+        assert_eq!(global.undistorted, px);
     }
 }
