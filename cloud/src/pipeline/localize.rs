@@ -13,8 +13,8 @@ use semlink_rgbd::RgbdFrame;
 
 use super::stage_pool;
 use crate::localize::tracker::{
-    local_ba, BaJob, BaResult, LoopCloser, LoopInput, LoopResult, LostFrame, TrackOutput, Tracker,
-    TrackerConfig,
+    local_ba, BaJob, BaResult, LoopCloser, LoopInput, LoopResult, LostFrame, Seed, TrackOutput,
+    Tracker, TrackerConfig,
 };
 use crate::localize::trajectory::StampedPose;
 
@@ -24,7 +24,7 @@ pub struct LocalizerInput {
     /// A frame tracked before, at this pose (a run resumed from disk): the tracker
     /// starts its world frame there if it has not started yet ([`Tracker::seed`]).
     /// No event answers it: its pose is on disk already.
-    pub seed: Option<nalgebra::Isometry3<f64>>,
+    pub seed: Option<Seed>,
 }
 
 #[derive(Clone)]
@@ -173,8 +173,8 @@ async fn tracking_task(
         seed,
     }) = rx.recv().await
     {
-        if let Some(pose) = seed {
-            if tracker.seed(&frame, &intrinsics, pose) {
+        if let Some(seed) = seed {
+            if tracker.seed(&frame, &intrinsics, seed) {
                 tracing::info!(
                     stamp_ns = frame.rgb_stamp_ns,
                     "tracking continues the stored run's world frame"
@@ -331,7 +331,10 @@ mod tests {
                 .blocking_send(LocalizerInput {
                     frame: dump.load(i).expect("frame"),
                     intrinsics: k.clone(),
-                    seed: seed.filter(|_| n == 0),
+                    seed: seed.filter(|_| n == 0).map(|world_from_camera| Seed {
+                        world_from_camera,
+                        previous: None,
+                    }),
                 })
                 .expect("send");
         }

@@ -38,6 +38,7 @@ use tokio::sync::mpsc;
 use crate::align::FrameAligner;
 use crate::decode::{FrameDecoder, SessionFormat};
 use crate::limits::{max_frame_bytes, Limits};
+use crate::localize::tracker::Seed;
 use crate::metrics::Metrics;
 use crate::record::DumpRecorder;
 use crate::segment::SegmentationPool;
@@ -336,14 +337,25 @@ impl RunWorker {
             .collect();
         // Newest first: the tracker starts at the first that makes a keyframe and
         // ignores the rest.
+        // Each with the pose before it: the camera's rate then, for a
+        // rolling shutter's compensation of the seed frame.
         let seeds = earlier
             .iter()
+            .enumerate()
             .rev()
-            .filter_map(|p| index.get(&p.stamp_ns).map(|&i| (i, p.world_from_camera)))
+            .filter_map(|(j, p)| {
+                index.get(&p.stamp_ns).map(|&i| {
+                    let seed = Seed {
+                        world_from_camera: p.world_from_camera,
+                        previous: j.checked_sub(1).map(|j| earlier[j]),
+                    };
+                    (i, seed)
+                })
+            })
             .take(SEED_CANDIDATES);
-        for (i, pose) in seeds {
+        for (i, seed) in seeds {
             let Ok(frame) = dump.load(i) else { continue };
-            if live.seed_async(frame, &intrinsics, pose).await.is_err() {
+            if live.seed_async(frame, &intrinsics, seed).await.is_err() {
                 return;
             }
         }

@@ -24,7 +24,6 @@ use std::time::Instant;
 use tokio::sync::mpsc::{self, Sender};
 use tokio::task::JoinHandle;
 
-use nalgebra::Isometry3;
 use semlink_nn::segment::Segmenter;
 use semlink_proto::Intrinsics;
 use semlink_rgbd::RgbdFrame;
@@ -33,6 +32,7 @@ use super::localize::{self, LocalizerEvent, LocalizerInput};
 use super::mapping::{run_mapping, MapObserver, MappingRun, PoseSource, SharedMapper};
 use super::skip_queue::SkipQueue;
 use super::stage_pool;
+use crate::localize::tracker::Seed;
 use crate::localize::trajectory::StampedPose;
 use crate::localize::TrackerConfig;
 use crate::segment::{spawn_segmentation_from, SegmentInput, SegmentationPool};
@@ -191,16 +191,16 @@ impl StageInput {
             .await
     }
 
-    /// A frame tracked before, at `world_from_camera` (a run resumed from disk): where
+    /// A frame tracked before, at the seed's pose (a run resumed from disk): where
     /// tracking continues that run's world frame, if it has not started yet. From a
     /// stage task (the run's worker).
     pub async fn seed_async(
         &self,
         frame: RgbdFrame,
         intrinsics: &Intrinsics,
-        world_from_camera: Isometry3<f64>,
+        seed: Seed,
     ) -> Result<(), StagesEnded> {
-        self.to_localizer(localizer_input(frame, intrinsics, Some(world_from_camera)))
+        self.to_localizer(localizer_input(frame, intrinsics, Some(seed)))
             .await
     }
 
@@ -215,7 +215,7 @@ impl StageInput {
 fn localizer_input(
     frame: RgbdFrame,
     intrinsics: &Intrinsics,
-    seed: Option<Isometry3<f64>>,
+    seed: Option<Seed>,
 ) -> LocalizerInput {
     LocalizerInput {
         frame,

@@ -139,6 +139,9 @@ pub struct Tracker {
     /// The last tracked frame's depth surface: depth-only tracking's second
     /// reference, nearer than the keyframe's after a fast turn.
     last_surface: Option<Arc<Surface>>,
+    /// Keyframe 0 was made with no rate to compensate its rolling shutter
+    /// by: it is, at the first rate the tracker finds.
+    first_keyframe_at_rest: bool,
     /// The last frame was lost: the camera may be anywhere now, so only
     /// relocalization (against every keyframe) may place the next one.
     was_lost: bool,
@@ -147,6 +150,16 @@ pub struct Tracker {
     /// `(old, new)` keyframes of each loop closed (their count is the loops
     /// closed): the local map joins them.
     loop_links: Vec<(usize, usize)>,
+}
+
+/// A frame tracked before, where a resumed run's tracker continues its world
+/// frame ([`Tracker::seed`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Seed {
+    pub world_from_camera: Isometry3<f64>,
+    /// The stored pose before it: the camera's rate then, which a rolling
+    /// shutter's keypoints are compensated by.
+    pub previous: Option<StampedPose>,
 }
 
 /// Fewer ORB features than this make a poor keyframe.
@@ -202,6 +215,7 @@ impl Tracker {
             angular_rate: None,
             last_stamp_ns: None,
             last_surface: None,
+            first_keyframe_at_rest: false,
             was_lost: false,
             frames: Vec::new(),
             lost: Vec::new(),
@@ -323,6 +337,7 @@ impl Tracker {
             let n = data.features.len();
             return self.lose(stamp, format!("too few features to start ({n})"), started);
         }
+        self.first_keyframe_at_rest = data.sensor.is_some();
         self.add_keyframe(stamp, Isometry3::identity(), data, &[], None);
         self.last_stamp_ns = Some(stamp);
         self.frames.push(FrameRecord {
@@ -348,21 +363,24 @@ impl Tracker {
     /// of at the first new frame: the frame becomes keyframe 0 at `world_from_camera`.
     /// It is not a frame of this tracker's trajectory. `false`, and nothing changes,
     /// when the tracker has started already or the frame cannot be a keyframe.
-    pub fn seed(
-        &mut self,
-        frame: &RgbdFrame,
-        intrinsics: &Intrinsics,
-        world_from_camera: Isometry3<f64>,
-    ) -> bool {
+    pub fn seed(&mut self, frame: &RgbdFrame, intrinsics: &Intrinsics, seed: Seed) -> bool {
         if !self.keyframes.is_empty() || frame.depth.dimensions() != frame.rgb.dimensions() {
             return false;
         }
         let (camera, grid) = self.camera_for(intrinsics, frame);
-        let data = match self.frame_data(&camera, &grid, frame) {
+        let mut data = match self.frame_data(&camera, &grid, frame) {
             Ok(d) if d.features.len() >= MIN_KEYFRAME_FEATURES => d,
             _ => return false,
         };
-        let pose = renormalized(world_from_camera);
+        let pose = renormalized(seed.world_from_camera);
+        // The stored pose was solved from keypoints compensated at the rate
+        // then: the seed keyframe's points must be too, or they are skewed
+        // against the pose they hang from.
+        self.angular_rate = seed.rate(frame.rgb_stamp_ns);
+        match self.angular_rate {
+            Some(rate) => self.to_middle_row(&camera, &mut data, rate),
+            None => self.first_keyframe_at_rest = data.sensor.is_some(),
+        }
         self.add_keyframe(frame.rgb_stamp_ns, pose, data, &[], None);
         self.last_stamp_ns = Some(frame.rgb_stamp_ns);
         self.reference = 0;
@@ -393,13 +411,17 @@ impl Tracker {
         self.last_surface = Some(Arc::clone(&data.surface));
         let world = renormalized(located.world_from_camera);
         self.velocity = (state != TrackState::Relocalized).then(|| last_world.inverse() * world);
-        let dt = self
-            .last_stamp_ns
-            .map_or(0.0, |last| stamp.saturating_sub(last) as f64 * 1e-9);
         self.angular_rate = self
             .velocity
-            .filter(|_| dt > 0.0)
-            .map(|v| v.rotation.scaled_axis() / dt);
+            .zip(self.last_stamp_ns)
+            .and_then(|(v, last)| rolling_shutter::angular_rate(&v, last, stamp));
+        // Only the rate from keyframe 0's own frame is keyframe 0's.
+        let from_first = self.last_stamp_ns == Some(self.keyframes[0].stamp_ns);
+        if std::mem::take(&mut self.first_keyframe_at_rest) && from_first {
+            if let Some(rate) = self.angular_rate {
+                self.compensate_first_keyframe(camera, rate);
+            }
+        }
         self.last_stamp_ns = Some(stamp);
         self.was_lost = false;
         let reference = self.reference_for(&located.matches);

@@ -14,7 +14,7 @@
 
 use nalgebra::{Isometry3, Point2, Point3, UnitQuaternion, Vector3};
 
-use super::{FrameData, Located, TrackState, Tracker};
+use super::{FrameData, Located, Seed, TrackState, Tracker};
 use crate::localize::camera::{Camera, Pinhole};
 use crate::localize::tracker::guided_match::KeypointGrid;
 
@@ -58,6 +58,31 @@ impl Tracker {
         data.grid = KeypointGrid::new(&data.undistorted, camera.width, camera.height);
     }
 
+    /// Keyframe 0, made before the tracker had a rate, compensated by the
+    /// first rate found from its frame, and the map points it made with it.
+    pub(super) fn compensate_first_keyframe(&mut self, camera: &Camera, rate: Vector3<f64>) {
+        let Some(kf) = self.keyframes.first_mut() else {
+            return;
+        };
+        to_middle_row(
+            &Pinhole::of(camera),
+            kf.features.keypoints.iter().map(|k| k.y),
+            &mut kf.undistorted,
+            &mut kf.points,
+            rate,
+            camera.rolling_shutter_s,
+            camera.height,
+        );
+        for (id, point) in kf.point_ids.iter().zip(&kf.points) {
+            let (Some(id), Some(point)) = (id, point) else {
+                continue;
+            };
+            if let Some(p) = self.map.points.get_mut(*id).filter(|p| p.anchor == 0) {
+                p.position = kf.pose * point;
+            }
+        }
+    }
+
     /// The frame located again when its own rate, from the pose `found`,
     /// differs from the motion model's by more than
     /// [`RECOMPENSATE_RATE_CHANGE_RAD_S`]: its keypoints compensated by that
@@ -79,12 +104,8 @@ impl Tracker {
         // No rate yet (the first frame after the first keyframe, or after
         // a relocalization): the frame went uncompensated, as at rest.
         let used = self.angular_rate.unwrap_or_else(Vector3::zeros);
-        let dt = stamp.checked_sub(self.last_stamp_ns?)? as f64 * 1e-9;
-        if dt <= 0.0 {
-            return None;
-        }
         let motion = last_world.inverse() * located.world_from_camera;
-        let own = motion.rotation.scaled_axis() / dt;
+        let own = angular_rate(&motion, self.last_stamp_ns?, stamp)?;
         let change = (own - used).norm();
         if change <= RECOMPENSATE_RATE_CHANGE_RAD_S {
             return None;
@@ -100,6 +121,37 @@ impl Tracker {
             self.to_middle_row(camera, data, used);
         }
         again
+    }
+}
+
+/// The longest gap between two stored poses a seed's rate is taken over: a
+/// rocking camera's rate changes within a few frames (fr1/rpy's reverses in
+/// about 0.3 s), so over a longer gap the mean is no rate at all.
+pub const MAX_SEED_RATE_GAP_S: f64 = 0.15;
+
+/// The angular velocity (rad/s, camera frame) of `motion` (previous camera
+/// from current) between the two colour stamps; `None` when they are not in
+/// order.
+pub(super) fn angular_rate(
+    motion: &Isometry3<f64>,
+    from_ns: u64,
+    to_ns: u64,
+) -> Option<Vector3<f64>> {
+    let dt = to_ns.checked_sub(from_ns)? as f64 * 1e-9;
+    (dt > 0.0).then(|| motion.rotation.scaled_axis() / dt)
+}
+
+impl Seed {
+    /// The camera's rate when the seed frame was taken, from the stored pose
+    /// before it (at most [`MAX_SEED_RATE_GAP_S`] before).
+    pub(super) fn rate(&self, stamp_ns: u64) -> Option<Vector3<f64>> {
+        let previous = self.previous?;
+        let gap_s = stamp_ns.checked_sub(previous.stamp_ns)? as f64 * 1e-9;
+        if gap_s > MAX_SEED_RATE_GAP_S {
+            return None;
+        }
+        let motion = previous.world_from_camera.inverse() * self.world_from_camera;
+        angular_rate(&motion, previous.stamp_ns, stamp_ns)
     }
 }
 
@@ -236,6 +288,42 @@ mod tests {
             .map(|(a, b)| (a - b).norm())
             .fold(0.0f64, f64::max);
         assert!(moved < 1e-9, "moved {moved} px");
+    }
+
+    /// A resumed run's seed frame is compensated at the rate its stored
+    /// trajectory had: from the pose before it, when that is near enough.
+    #[test]
+    fn a_seeds_rate_comes_from_the_stored_pose_before_it() {
+        use crate::localize::trajectory::StampedPose;
+
+        let start = 1_000_000_000u64;
+        let frame_ns = 33_333_333u64;
+        let before = Isometry3::new(Vector3::new(0.5, 0.1, 1.0), Vector3::new(0.2, -0.1, 0.3));
+        // Turning at (0.3, -0.9, 0.1) rad/s in the camera frame for one frame.
+        let rate = Vector3::new(0.3, -0.9, 0.1);
+        let motion = Isometry3::new(
+            Vector3::new(0.01, 0.0, 0.002),
+            rate * (frame_ns as f64 * 1e-9),
+        );
+        let seed = |previous_ns: u64| Seed {
+            world_from_camera: before * motion,
+            previous: Some(StampedPose {
+                stamp_ns: previous_ns,
+                world_from_camera: before,
+            }),
+        };
+        let found = seed(start).rate(start + frame_ns).expect("a rate");
+        assert!((found - rate).norm() < 1e-9, "{found:?}");
+        // Too long before, after it, or none: no rate, the seed left as it is.
+        let far = (MAX_SEED_RATE_GAP_S * 1e9) as u64 + 1;
+        assert!(seed(start).rate(start + far).is_none());
+        assert!(seed(start + frame_ns).rate(start).is_none());
+        assert!(seed(start).rate(start).is_none());
+        let alone = Seed {
+            previous: None,
+            ..seed(start)
+        };
+        assert!(alone.rate(start + frame_ns).is_none());
     }
 
     /// A frame compensated by the motion model's rate, then again by its own:
