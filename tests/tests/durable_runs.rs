@@ -220,10 +220,19 @@ fn a_cloud_killed_mid_run_continues_the_runs_world_frame_and_map() {
         );
     }
     // The map continues its snapshot, and ends up as the uninterrupted run's.
+    // The frames after it free some of its voxels, as they do in the
+    // uninterrupted run (said beside, for a failure's reader).
     let after = occupied(&run_dir.join("map.semlink"));
-    let kept = before_kill.intersection(&after).count() as f64 / before_kill.len() as f64;
-    assert!(kept > 0.9, "{kept:.3} of the snapshot's voxels kept");
     let uninterrupted = occupied(&reference_dir.join("map.semlink"));
+    let kept_of = |map: &std::collections::HashSet<(VoxelKey, u8)>| {
+        before_kill.intersection(map).count() as f64 / before_kill.len() as f64
+    };
+    let kept = kept_of(&after);
+    assert!(
+        kept > 0.9,
+        "{kept:.3} of the snapshot's voxels kept ({:.3} in the uninterrupted run)",
+        kept_of(&uninterrupted)
+    );
     let common = after.intersection(&uninterrupted).count() as f64;
     let jaccard = common / after.union(&uninterrupted).count() as f64;
     assert!(

@@ -397,6 +397,15 @@ impl Tracker {
     ) -> TrackOutput {
         let last_world = self.keyframes[self.reference].pose * self.last_relative;
         let mut found = self.locate(camera, &data, last_world, self.velocity);
+        // Keyframe 0 compensated at the rate found from its own frame, before
+        // the frame is compensated and located again at that rate: both then
+        // agree, and the frame is placed against the compensated points.
+        let from_first = self.last_stamp_ns == Some(self.keyframes[0].stamp_ns);
+        if found.is_some() && std::mem::take(&mut self.first_keyframe_at_rest) && from_first {
+            if let Some(rate) = self.own_rate(stamp, last_world, &found) {
+                self.compensate_first_keyframe(camera, rate);
+            }
+        }
         if let Some(again) = self.recompensated(camera, stamp, &mut data, last_world, &found) {
             found = Some(again);
         }
@@ -415,13 +424,6 @@ impl Tracker {
             .velocity
             .zip(self.last_stamp_ns)
             .and_then(|(v, last)| rolling_shutter::angular_rate(&v, last, stamp));
-        // Only the rate from keyframe 0's own frame is keyframe 0's.
-        let from_first = self.last_stamp_ns == Some(self.keyframes[0].stamp_ns);
-        if std::mem::take(&mut self.first_keyframe_at_rest) && from_first {
-            if let Some(rate) = self.angular_rate {
-                self.compensate_first_keyframe(camera, rate);
-            }
-        }
         self.last_stamp_ns = Some(stamp);
         self.was_lost = false;
         let reference = self.reference_for(&located.matches);

@@ -83,6 +83,23 @@ impl Tracker {
         }
     }
 
+    /// The frame's own rate, from the pose `found` and the last frame's;
+    /// `None` when lost or relocalized (a relocalized pose is not a motion
+    /// from the last frame).
+    pub(super) fn own_rate(
+        &self,
+        stamp: u64,
+        last_world: Isometry3<f64>,
+        found: &Option<(Located, usize, TrackState)>,
+    ) -> Option<Vector3<f64>> {
+        let (located, _, state) = found.as_ref()?;
+        if self.was_lost || *state == TrackState::Relocalized {
+            return None;
+        }
+        let motion = last_world.inverse() * located.world_from_camera;
+        angular_rate(&motion, self.last_stamp_ns?, stamp)
+    }
+
     /// The frame located again when its own rate, from the pose `found`,
     /// differs from the motion model's by more than
     /// [`RECOMPENSATE_RATE_CHANGE_RAD_S`]: its keypoints compensated by that
@@ -96,21 +113,17 @@ impl Tracker {
         last_world: Isometry3<f64>,
         found: &Option<(Located, usize, TrackState)>,
     ) -> Option<(Located, usize, TrackState)> {
-        let (located, _, state) = found.as_ref()?;
-        // A relocalized pose is not a motion from the last frame.
-        if data.sensor.is_none() || self.was_lost || *state == TrackState::Relocalized {
-            return None;
-        }
+        data.sensor.as_ref()?;
+        let own = self.own_rate(stamp, last_world, found)?;
         // No rate yet (the first frame after the first keyframe, or after
         // a relocalization): the frame went uncompensated, as at rest.
         let used = self.angular_rate.unwrap_or_else(Vector3::zeros);
-        let motion = last_world.inverse() * located.world_from_camera;
-        let own = angular_rate(&motion, self.last_stamp_ns?, stamp)?;
         let change = (own - used).norm();
         if change <= RECOMPENSATE_RATE_CHANGE_RAD_S {
             return None;
         }
         self.to_middle_row(camera, data, own);
+        let motion = last_world.inverse() * found.as_ref()?.0.world_from_camera;
         let again = self.locate(camera, data, last_world, Some(motion));
         tracing::trace!(
             change,
