@@ -10,10 +10,12 @@
 #                                  it runs on JetPack 4 / Ubuntu 18.04 (the TX2's) and later.
 #                                  target/aarch64-unknown-linux-gnu/release/semlink-edge
 #   --quick (with either)          the test suite's build: same code, target, features and
-#                                  static linking, but thin local LTO and parallel codegen
-#                                  instead of fat LTO in one codegen unit, which only makes
-#                                  the binary smaller and costs ~4 min more per build on
-#                                  2 cores. Ship the build without --quick.
+#                                  static linking, but opt-level 1, thin local LTO and
+#                                  parallel codegen instead of opt-level 3 and fat LTO in
+#                                  one codegen unit: it is run under qemu on 5 frames, so
+#                                  only its compile time counts (fat LTO costs ~4 min a
+#                                  build on 2 cores, opt-level 3 more). Ship the build
+#                                  without --quick.
 #
 # Installs what it needs first (Debian's cross gcc, qemu-user-static, the rustup
 # target; for --openni2 the arm64 libopenni2-dev). The linker setup is in
@@ -28,7 +30,7 @@ for arg in "$@"; do
   case "$arg" in
     --openni2) variant=openni2 ;;
     --quick) quick=yes ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "usage: $0 [--openni2] [--quick]" >&2; exit 2 ;;
   esac
 done
@@ -75,7 +77,8 @@ export "BINDGEN_EXTRA_CLANG_ARGS_${tgt}=-I/usr/aarch64-linux-gnu/include"
 # A small binary for the robot: one codegen unit, fat LTO, symbols stripped.
 export CARGO_PROFILE_RELEASE_STRIP=symbols CARGO_PROFILE_RELEASE_DEBUG=false
 if [ "$quick" = yes ]; then
-  export CARGO_PROFILE_RELEASE_LTO=false CARGO_PROFILE_RELEASE_CODEGEN_UNITS=16
+  export CARGO_PROFILE_RELEASE_LTO=false CARGO_PROFILE_RELEASE_CODEGEN_UNITS=16 \
+    CARGO_PROFILE_RELEASE_OPT_LEVEL=1
 else
   export CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1
 fi

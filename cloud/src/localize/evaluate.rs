@@ -12,6 +12,14 @@ use super::trajectory::StampedPose;
 /// TUM's `associate.py` / `evaluate_ate.py` default.
 pub const DEFAULT_MAX_DIFF_NS: u64 = 20_000_000;
 
+/// A ground-truth pose further than this (m) from the line between its two
+/// neighbours, at its stamp, is a jump of the reference, not of the camera:
+/// 7-Scenes redkitchen's KinectFusion poses put frame 224 3.1 cm off (its x
+/// goes -1.6, +2.6, -3.7 cm in three steps), and a hand-held camera at 15 fps
+/// would need 9 m/s² to leave its path by 2 cm (TUM's 100 Hz motion capture
+/// leaves it by under 1 mm).
+pub const GROUND_TRUTH_JUMP_M: f64 = 0.02;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct TrajectoryError {
     /// Pose pairs matched by timestamp.
@@ -26,6 +34,12 @@ pub struct TrajectoryError {
     /// The largest translation error between consecutive matched poses: a jump
     /// (a wrong relocalization or loop closure) shows here, not in the RMSE.
     pub rpe_trans_max_m: f64,
+    /// Ground-truth poses that jump off their neighbours' path
+    /// ([`GROUND_TRUTH_JUMP_M`]).
+    pub ground_truth_jumps: usize,
+    /// `rpe_trans_max_m` over the steps with no ground-truth jump between
+    /// (or at) their two poses: the estimate's own largest jump.
+    pub rpe_trans_max_off_jumps_m: f64,
     /// RMSE over pose pairs one second apart (TUM's `evaluate_rpe.py` default).
     pub rpe_trans_m_per_s: f64,
     pub rpe_rot_deg_per_s: f64,
@@ -53,6 +67,24 @@ pub fn associate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> V
         .filter_map(|(i, p)| {
             let (j, d) = nearest(long, p.stamp_ns)?;
             (d <= max_diff_ns).then_some(if flip { (j, i) } else { (i, j) })
+        })
+        .collect()
+}
+
+/// Stamps of the ground-truth poses (in stamp order) that jump off the path
+/// their neighbours agree on by more than [`GROUND_TRUTH_JUMP_M`].
+pub fn ground_truth_jumps(gt: &[StampedPose]) -> Vec<u64> {
+    gt.windows(3)
+        .filter_map(|w| {
+            let span = w[2].stamp_ns.checked_sub(w[0].stamp_ns)?;
+            let since = w[1].stamp_ns.checked_sub(w[0].stamp_ns)?;
+            if span == 0 || since > span {
+                return None;
+            }
+            let f = since as f64 / span as f64;
+            let [a, b, c] = [&w[0], &w[1], &w[2]].map(|p| p.world_from_camera.translation.vector);
+            let off = (b - (a + (c - a) * f)).norm();
+            (off > GROUND_TRUTH_JUMP_M).then_some(w[1].stamp_ns)
         })
         .collect()
 }
@@ -191,6 +223,16 @@ pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Tr
     let per_frame: Vec<(usize, usize)> = (1..g.len()).map(|k| (k - 1, k)).collect();
     let (steps_t, steps_r) = relative_errors(&g, &e, &per_frame);
     let rpe_trans_max = steps_t.iter().copied().fold(f64::NAN, f64::max);
+    let jumps = ground_truth_jumps(gt);
+    let off_jumps = steps_t
+        .iter()
+        .zip(stamps.windows(2))
+        .filter(|(_, w)| {
+            let first = jumps.partition_point(|&j| j < w[0]);
+            jumps.get(first).is_none_or(|&j| j > w[1])
+        })
+        .map(|(e, _)| *e)
+        .fold(f64::NAN, f64::max);
     // Each pose with the first one at least a second later, as evaluate_rpe.py.
     let per_second: Vec<(usize, usize)> = (0..stamps.len())
         .filter_map(|i| {
@@ -208,6 +250,8 @@ pub fn evaluate(gt: &[StampedPose], est: &[StampedPose], max_diff_ns: u64) -> Tr
         rpe_trans_m: rmse(&steps_t),
         rpe_rot_deg: rmse(&steps_r),
         rpe_trans_max_m: rpe_trans_max,
+        ground_truth_jumps: jumps.len(),
+        rpe_trans_max_off_jumps_m: off_jumps,
         rpe_trans_m_per_s: rmse(&second_t),
         rpe_rot_deg_per_s: rmse(&second_r),
     }
@@ -219,6 +263,7 @@ impl TrajectoryError {
             "matched poses      {}\n\
              ATE RMSE           {:.4} m  (mean {:.4}, median {:.4}, max {:.4})\n\
              RPE per frame      {:.4} m  {:.3} deg  (RMSE; largest step error {:.4} m)\n\
+             ground-truth jumps {}  (largest step error off them {:.4} m)\n\
              RPE per second     {:.4} m  {:.3} deg  (RMSE)\n",
             self.matched,
             self.ate_rmse_m,
@@ -228,6 +273,8 @@ impl TrajectoryError {
             self.rpe_trans_m,
             self.rpe_rot_deg,
             self.rpe_trans_max_m,
+            self.ground_truth_jumps,
+            self.rpe_trans_max_off_jumps_m,
             self.rpe_trans_m_per_s,
             self.rpe_rot_deg_per_s
         )
@@ -298,6 +345,27 @@ mod tests {
         assert!((e.rpe_trans_m - 0.02).abs() < 1e-4, "{e:?}");
         assert!(e.ate_rmse_m > 0.008 && e.ate_rmse_m < 0.0101, "{e:?}");
         assert!(e.rpe_rot_deg < 1e-6);
+    }
+
+    /// A reference pose that leaves the path and comes back is the
+    /// reference's jump: counted, and the steps at it left out of the
+    /// estimate's own largest jump; a real jump of the estimate is not.
+    #[test]
+    fn a_ground_truth_jump_is_told_from_the_estimates() {
+        let est = traj(100, 66_666_667, 0, path);
+        let mut gt = est.clone();
+        gt[40].world_from_camera.translation.vector.x += 0.03;
+        assert_eq!(ground_truth_jumps(&gt), vec![gt[40].stamp_ns]);
+        assert!(ground_truth_jumps(&est).is_empty());
+        let e = evaluate(&gt, &est, DEFAULT_MAX_DIFF_NS);
+        assert_eq!(e.ground_truth_jumps, 1);
+        assert!((e.rpe_trans_max_m - 0.03).abs() < 1e-3, "{e:?}");
+        assert!(e.rpe_trans_max_off_jumps_m < 1e-9, "{e:?}");
+        // The estimate jumps at 70 (and comes back): that shows off the jumps.
+        let mut jumpy = est.clone();
+        jumpy[70].world_from_camera.translation.vector.y += 0.05;
+        let e = evaluate(&gt, &jumpy, DEFAULT_MAX_DIFF_NS);
+        assert!((e.rpe_trans_max_off_jumps_m - 0.05).abs() < 1e-3, "{e:?}");
     }
 
     #[test]
