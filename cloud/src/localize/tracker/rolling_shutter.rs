@@ -46,14 +46,12 @@ impl Tracker {
         };
         data.undistorted.clone_from(&sensor.undistorted);
         data.points.clone_from(&sensor.points);
-        to_middle_row(
-            &Pinhole::of(camera),
-            data.features.keypoints.iter().map(|k| k.y),
+        camera_to_middle_row(
+            camera,
+            &data.features.keypoints,
             &mut data.undistorted,
             &mut data.points,
             rate,
-            camera.rolling_shutter_s,
-            camera.height,
         );
         data.grid = KeypointGrid::new(&data.undistorted, camera.width, camera.height);
     }
@@ -64,14 +62,12 @@ impl Tracker {
         let Some(kf) = self.keyframes.first_mut() else {
             return;
         };
-        to_middle_row(
-            &Pinhole::of(camera),
-            kf.features.keypoints.iter().map(|k| k.y),
+        camera_to_middle_row(
+            camera,
+            &kf.features.keypoints,
             &mut kf.undistorted,
             &mut kf.points,
             rate,
-            camera.rolling_shutter_s,
-            camera.height,
         );
         for (id, point) in kf.point_ids.iter().zip(&kf.points) {
             let (Some(id), Some(point)) = (id, point) else {
@@ -168,6 +164,26 @@ impl Seed {
     }
 }
 
+/// [`to_middle_row`] for `camera`'s readout and rows; `keypoints` are the
+/// sensor's (distorted) pixels, whose rows the readout went by.
+fn camera_to_middle_row(
+    camera: &Camera,
+    keypoints: &[Point2<f64>],
+    undistorted: &mut [Point2<f64>],
+    points: &mut [Option<Point3<f64>>],
+    rate: Vector3<f64>,
+) {
+    to_middle_row(
+        &Pinhole::of(camera),
+        keypoints.iter().map(|k| k.y),
+        undistorted,
+        points,
+        rate,
+        camera.rolling_shutter_s,
+        camera.height,
+    );
+}
+
 /// Turns the keypoints (undistorted pixels, with the distorted pixel rows the
 /// sensor read them at) and their 3D points into the camera at the middle row's
 /// time. `rate` is the camera's angular velocity (rad/s, in the camera frame,
@@ -206,6 +222,28 @@ mod tests {
     /// Each seen point's sensor row, pixel and 3D point.
     type View = (Vec<f64>, Vec<Point2<f64>>, Vec<Option<Point3<f64>>>);
 
+    /// 200 points 1.5–2.5 m in front of the camera.
+    fn scene() -> Vec<Point3<f64>> {
+        (0..200)
+            .map(|i| {
+                let f = f64::from(i);
+                Point3::new(
+                    (f * 0.37).sin(),
+                    (f * 0.71).cos() * 0.7,
+                    1.5 + (f * 0.13).sin().abs(),
+                )
+            })
+            .collect()
+    }
+
+    /// The largest distance (px) of `px` from where `scene` projects.
+    fn largest_error(cam: &Pinhole, px: &[Point2<f64>], scene: &[Point3<f64>]) -> f64 {
+        px.iter()
+            .zip(scene)
+            .filter_map(|(q, p)| Some((cam.project(p)? - q).norm()))
+            .fold(0.0f64, f64::max)
+    }
+
     /// Points seen by a rolling-shutter camera turning at `rate` (rad/s): each
     /// row's camera is the middle row's turned on by that row's time.
     fn rolling_view(
@@ -239,37 +277,18 @@ mod tests {
     #[test]
     fn a_turning_rolling_shutter_view_is_turned_back_to_the_middle_row() {
         let cam = Pinhole::test_vga();
-        let scene: Vec<Point3<f64>> = (0..200)
-            .map(|i| {
-                let f = f64::from(i);
-                Point3::new(
-                    (f * 0.37).sin(),
-                    (f * 0.71).cos() * 0.7,
-                    1.5 + (f * 0.13).sin().abs(),
-                )
-            })
-            .collect();
+        let scene = scene();
         // fr1/rpy's fastest: ~75 °/s, about the x and y axes.
         let rate = Vector3::new(0.9, 0.9, 0.2);
         let readout = 0.025;
         let (rows, mut px, mut pts) = rolling_view(&cam, &scene, rate, readout);
-        let error = |px: &[Point2<f64>]| {
-            px.iter()
-                .zip(&scene)
-                .filter_map(|(q, p)| Some((cam.project(p)? - q).norm()))
-                .fold(0.0f64, f64::max)
-        };
+        let error = |px: &[Point2<f64>]| largest_error(&cam, px, &scene);
         let skewed = error(&px);
         assert!(skewed > 5.0, "the skew is {skewed} px");
-        to_middle_row(
-            &cam,
-            rows.iter().copied(),
-            &mut px,
-            &mut pts,
-            rate,
-            readout,
-            480,
-        );
+        let turn = |px: &mut [Point2<f64>], pts: &mut [Option<Point3<f64>>], rate, readout| {
+            to_middle_row(&cam, rows.iter().copied(), px, pts, rate, readout, 480);
+        };
+        turn(&mut px, &mut pts, rate, readout);
         let left = error(&px);
         assert!(left < 0.05, "{left} px left of {skewed}");
         for (q, p) in pts.iter().zip(&scene) {
@@ -277,24 +296,8 @@ mod tests {
         }
         // A camera at rest, or a global shutter, is left as it is.
         let before = px.clone();
-        to_middle_row(
-            &cam,
-            rows.iter().copied(),
-            &mut px,
-            &mut pts,
-            Vector3::zeros(),
-            readout,
-            480,
-        );
-        to_middle_row(
-            &cam,
-            rows.iter().copied(),
-            &mut px,
-            &mut pts,
-            rate,
-            0.0,
-            480,
-        );
+        turn(&mut px, &mut pts, Vector3::zeros(), readout);
+        turn(&mut px, &mut pts, rate, 0.0);
         let moved = px
             .iter()
             .zip(&before)
@@ -357,16 +360,7 @@ mod tests {
         let camera = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480).without_distortion();
         assert!(camera.rolling_shutter_s > 0.0);
         let cam = Pinhole::of(&camera);
-        let scene: Vec<Point3<f64>> = (0..150)
-            .map(|i| {
-                let f = f64::from(i);
-                Point3::new(
-                    (f * 0.53).sin(),
-                    (f * 0.29).cos() * 0.6,
-                    2.0 + (f * 0.17).cos(),
-                )
-            })
-            .collect();
+        let scene = scene();
         let rate = Vector3::new(-0.6, 1.1, 0.1);
         let (_, px, pts) = rolling_view(&cam, &scene, rate, camera.rolling_shutter_s);
         let n = px.len();
@@ -395,13 +389,7 @@ mod tests {
         }));
         // The last frame's rate: the turn has since reversed about x.
         tracker.to_middle_row(&camera, &mut data, Vector3::new(0.6, 0.8, 0.1));
-        let error = |data: &FrameData| {
-            data.undistorted
-                .iter()
-                .zip(&scene)
-                .filter_map(|(q, p)| Some((cam.project(p)? - q).norm()))
-                .fold(0.0f64, f64::max)
-        };
+        let error = |data: &FrameData| largest_error(&cam, &data.undistorted, &scene);
         let first = error(&data);
         assert!(first > 2.0, "the wrong rate left {first} px");
         tracker.to_middle_row(&camera, &mut data, rate);
