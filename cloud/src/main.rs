@@ -11,6 +11,7 @@ use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
 use semlink_cloud::pipeline::offline::{
     track_dump, ColourPath, FrameSelection, TrackCodec, TrackOutputs,
 };
+use semlink_cloud::pipeline::registration::{ColourRegistration, DumpCamera};
 use semlink_cloud::pipeline::replay::{H264Args, LearnedArgs};
 use semlink_cloud::server::{serve, ServerConfig};
 
@@ -158,6 +159,16 @@ enum Command {
         /// freiburg1: 25); 0 tracks the frames as a global shutter's.
         #[arg(long, value_parser = readout_ms)]
         rolling_shutter_ms: Option<f64>,
+        /// A camera file to read the dump with instead of its camera.txt (same
+        /// keys; a colour camera there registers colour to depth).
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Register colour to depth: `auto` by the camera file's colour camera,
+        /// or, where it declares none, one estimated from the dump's depth and
+        /// colour edges when it lines them up clearly better (7-Scenes' Kinect);
+        /// `off` takes depth as registered.
+        #[arg(long, value_enum, default_value = "auto")]
+        colour_registration: ColourRegistration,
         #[arg(long)]
         json: bool,
     },
@@ -218,6 +229,8 @@ fn main() -> Result<()> {
             keyframe_first,
             no_motion_ba,
             rolling_shutter_ms,
+            camera,
+            colour_registration,
             json,
         } => {
             let selection = FrameSelection {
@@ -239,7 +252,13 @@ fn main() -> Result<()> {
                 ..TrackerConfig::default()
             };
             let report = ColourPath::new(codec, jpeg_quality, &learned, &h264)
-                .and_then(|colour| track_dump(&dump, codec, colour, selection, &outputs, cfg))
+                .and_then(|colour| {
+                    let camera = DumpCamera {
+                        file: camera,
+                        registration: colour_registration,
+                    };
+                    track_dump(&dump, &camera, codec, colour, selection, &outputs, cfg)
+                })
                 .with_context(|| format!("tracking {}", dump.display()))?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);

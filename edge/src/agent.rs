@@ -141,7 +141,17 @@ fn non_empty(p: &std::path::Path) -> Option<std::path::PathBuf> {
 
 fn intrinsics_for(cfg: &EdgeConfig, source: &dyn RgbdSource) -> EdgeResult<Intrinsics> {
     if let Some(path) = non_empty(&cfg.source.camera_file) {
-        return Ok(semlink_rgbd::tum::read_camera_file(&path)?);
+        let file = semlink_rgbd::tum::read_camera_file(&path)?;
+        if file.colour.is_some() {
+            // The edge streams frames as its source gives them; only a dump
+            // registers its frames, by its own camera.txt, as they load.
+            return Err(EdgeError::Config(format!(
+                "{}: declares a colour camera (depth not registered to colour); the edge \
+                 registers only a dump's frames, by the dump's own camera.txt",
+                path.display()
+            )));
+        }
+        return Ok(file.intrinsics);
     }
     source
         .intrinsics()

@@ -1,8 +1,10 @@
 //! RGB-D data shared by the semlink edge and cloud.
 //!
 //! Data path order: [`frame`] (typed RGB-D captures) → [`tum`] (TUM-layout dumps:
-//! read, associate, write) → [`color`] and [`depth`] (the codecs that put a frame
-//! on the wire) → [`quality`] (how much a lossy codec changed it).
+//! read, associate, write; [`registration`]: colour registered to depth as a
+//! dump's frames load, for cameras whose depth is not) → [`color`] and [`depth`]
+//! (the codecs that put a frame on the wire) → [`quality`] (how much a lossy codec
+//! changed it).
 
 pub mod color;
 pub mod depth;
@@ -12,6 +14,7 @@ pub mod labels;
 pub mod quality;
 /// The adaptive binary range coder under palette-rc depth and the entropy-coded codeword grid.
 mod range_coder;
+pub mod registration;
 pub mod stamp;
 pub mod tum;
 

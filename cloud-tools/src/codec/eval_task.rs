@@ -12,6 +12,7 @@ use super::eval_cmd::{internal, RdPoint};
 use crate::segment::eval_cmd::{eval_seg, EvalSegArgs};
 use semlink_cloud::localize::tracker::TrackerConfig;
 use semlink_cloud::pipeline::offline::{track_dump, TrackOutputs};
+use semlink_cloud::pipeline::registration::DumpCamera;
 use semlink_cloud::pipeline::replay::{
     ColourPath, FrameSelection, H264Args, LearnedArgs, TrackCodec,
 };
@@ -118,6 +119,7 @@ pub fn task_curves(
         };
         let report = track_dump(
             inputs.dump,
+            &DumpCamera::default(),
             p.codec,
             p.colour()?,
             FrameSelection::first(None),

@@ -19,6 +19,7 @@ pub mod mapping;
 pub mod offline;
 pub mod offline_map;
 pub mod priority;
+pub mod registration;
 pub mod replay;
 pub mod run_view;
 pub mod skip_queue;

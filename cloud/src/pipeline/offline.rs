@@ -6,10 +6,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use semlink_rgbd::tum::TumDump;
-
 use super::error_plot::PlotEvents;
 use super::localize::LocalizerEvent;
+use super::registration::{open_dump, DumpCamera, RegistrationReport};
 use super::replay::{frame_bar, percentile, spawn_decoder};
 pub use super::replay::{ColourPath, FrameSelection, TrackCodec};
 use super::stages::{self, PoseSink, Poses};
@@ -22,6 +21,9 @@ use crate::{CloudError, CloudResult};
 pub struct TrackReport {
     pub dump: String,
     pub codec: TrackCodec,
+    /// The colour camera the frames were registered from, if any (see
+    /// `--colour-registration`).
+    pub colour_registration: Option<RegistrationReport>,
     /// Every `stride`-th frame of the dump was tracked.
     pub stride: usize,
     pub frames: usize,
@@ -54,13 +56,14 @@ pub struct TrackOutputs {
 
 pub fn track_dump(
     dir: &Path,
+    camera: &DumpCamera,
     codec: TrackCodec,
     colour: ColourPath,
     selection: FrameSelection,
     outputs: &TrackOutputs,
     cfg: TrackerConfig,
 ) -> CloudResult<TrackReport> {
-    let dump = TumDump::open(dir).map_err(|e| CloudError::Internal(e.to_string()))?;
+    let (dump, colour_registration) = open_dump(dir, camera)?;
     let intrinsics = dump.intrinsics().cloned().ok_or_else(|| {
         CloudError::Internal(format!("{}: no camera.txt / intrinsics", dir.display()))
     })?;
@@ -133,6 +136,7 @@ pub fn track_dump(
     Ok(TrackReport {
         dump: dir.display().to_string(),
         codec,
+        colour_registration,
         stride: selection.stride.max(1),
         frames: n,
         tracked: trajectory.len(),
@@ -197,6 +201,18 @@ impl TrackReport {
             self.track_ms_median,
             self.track_ms_p95
         );
+        if let Some(r) = &self.colour_registration {
+            s.push_str(&format!(
+                "colour registered to depth: {} (colour camera fx {:.1} cx {:.1} cy {:.1}, offset {:.3} {:.3} m{})\n",
+                if r.applied { r.source } else { "not applied, estimate did not pay" },
+                r.colour_fx,
+                r.colour_cx,
+                r.colour_cy,
+                r.colour_offset_m[0],
+                r.colour_offset_m[1],
+                r.alignment_gain.map(|g| format!(", edges {g:.2}x better")).unwrap_or_default()
+            ));
+        }
         for l in &self.lost {
             s.push_str(&format!(
                 "  lost {}: {}\n",

@@ -11,7 +11,7 @@ mod reader;
 mod writer;
 
 pub use associate::{associate, Association, DEFAULT_MAX_DIFF_NS};
-pub use camera::read_camera_file;
+pub use camera::{colour_camera_text, read_camera_file, CameraFile};
 pub use index::{read_groundtruth, read_index, IndexEntry, PoseStamped};
 pub use reader::{load_depth, load_rgb, TumDump};
 pub use writer::TumDumpWriter;

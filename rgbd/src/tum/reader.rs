@@ -8,6 +8,7 @@ use semlink_proto::Intrinsics;
 use super::{associate, read_camera_file, read_groundtruth, read_index};
 use super::{Association, IndexEntry, PoseStamped, DEFAULT_MAX_DIFF_NS};
 use crate::frame::{DepthImage, RgbdFrame};
+use crate::registration::ColourCamera;
 use crate::{RgbdError, RgbdResult};
 
 /// An opened dump: lists parsed, colour and depth associated, every associated
@@ -21,6 +22,9 @@ pub struct TumDump {
     pairs: Vec<Association>,
     groundtruth: Option<Vec<PoseStamped>>,
     intrinsics: Option<Intrinsics>,
+    /// Where depth is not registered to colour: each frame's colour is registered
+    /// to its depth as it loads.
+    colour_camera: Option<ColourCamera>,
 }
 
 impl TumDump {
@@ -45,10 +49,11 @@ impl TumDump {
             .then(|| read_groundtruth(&gt_path))
             .transpose()?;
         let camera = dir.join("camera.txt");
-        let intrinsics = if camera.is_file() {
-            Some(read_camera_file(&camera)?)
+        let (intrinsics, colour_camera) = if camera.is_file() {
+            let file = read_camera_file(&camera)?;
+            (Some(file.intrinsics), file.colour)
         } else {
-            known_camera_from_header(&rgb_list)
+            (known_camera_from_header(&rgb_list), None)
         };
         let pairs = associate(&rgb, &depth, max_diff_ns);
         for pair in &pairs {
@@ -72,7 +77,28 @@ impl TumDump {
             pairs,
             groundtruth,
             intrinsics,
+            colour_camera,
         })
+    }
+
+    /// Reads the camera from `path` instead of the dump's own `camera.txt`.
+    pub fn with_camera_file(self, path: &Path) -> RgbdResult<Self> {
+        let file = read_camera_file(path)?;
+        Ok(Self {
+            intrinsics: Some(file.intrinsics),
+            colour_camera: file.colour,
+            ..self
+        })
+    }
+
+    /// The colour camera frames are registered from (`None`: depth is registered).
+    pub fn colour_camera(&self) -> Option<&ColourCamera> {
+        self.colour_camera.as_ref()
+    }
+
+    /// Registers every frame loaded from now on by `colour` (`None`: no longer).
+    pub fn set_colour_camera(&mut self, colour: Option<ColourCamera>) {
+        self.colour_camera = colour;
     }
 
     pub fn dir(&self) -> &Path {
@@ -136,6 +162,10 @@ impl TumDump {
                 found_h: depth.height(),
             });
         }
+        let rgb = match (&self.colour_camera, &self.intrinsics) {
+            (Some(colour), Some(k)) => colour.register_to_depth(&rgb, &depth, k)?,
+            _ => rgb,
+        };
         Ok(RgbdFrame {
             rgb_stamp_ns: r.stamp_ns,
             depth_stamp_ns: d.stamp_ns,
