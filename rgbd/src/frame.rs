@@ -2,6 +2,8 @@
 
 use image::{ImageBuffer, Luma, RgbImage};
 
+use crate::{RgbdError, RgbdResult};
+
 /// A depth image in sensor units (see `Intrinsics::depth_scale`); 0 means no reading.
 pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
 
@@ -22,4 +24,19 @@ impl RgbdFrame {
     pub fn height(&self) -> u32 {
         self.rgb.height()
     }
+}
+
+/// A depth image must be its colour image's size: everything downstream reads one
+/// at the other's pixels.
+pub fn check_depth_matches(rgb: &RgbImage, depth: &DepthImage) -> RgbdResult<()> {
+    if rgb.dimensions() == depth.dimensions() {
+        return Ok(());
+    }
+    Err(RgbdError::Dimensions {
+        what: "depth image (must match its colour image)",
+        expected_w: rgb.width(),
+        expected_h: rgb.height(),
+        found_w: depth.width(),
+        found_h: depth.height(),
+    })
 }

@@ -11,7 +11,7 @@ use image::RgbImage;
 use semlink_proto::Intrinsics;
 
 use super::{ColourCamera, MAX_COLOUR_OFFSET_M};
-use crate::frame::DepthImage;
+use crate::frame::{check_depth_matches, DepthImage};
 use crate::{RgbdError, RgbdResult};
 
 /// Registration pays only where it lines the edges up this much better than
@@ -143,15 +143,7 @@ struct EdgeFrame {
 impl EdgeFrame {
     fn new(rgb: &RgbImage, depth: &DepthImage, k: &Intrinsics) -> RgbdResult<Self> {
         let (w, h) = rgb.dimensions();
-        if depth.dimensions() != (w, h) {
-            return Err(RgbdError::Dimensions {
-                what: "depth image (must match its colour image)",
-                expected_w: w,
-                expected_h: h,
-                found_w: depth.width(),
-                found_h: depth.height(),
-            });
-        }
+        check_depth_matches(rgb, depth)?;
         let grey = image::imageops::blur(&image::imageops::grayscale(rgb), 1.0);
         let (width, height) = (w as usize, h as usize);
         let at = |u: usize, v: usize| f32::from(grey.get_pixel(u as u32, v as u32)[0]);

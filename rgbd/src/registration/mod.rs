@@ -14,8 +14,8 @@ pub use estimate::{estimate_colour_camera, RegistrationEstimate, MIN_REGISTRATIO
 use image::RgbImage;
 use semlink_proto::Intrinsics;
 
-use crate::frame::DepthImage;
-use crate::{RgbdError, RgbdResult};
+use crate::frame::{check_depth_matches, DepthImage};
+use crate::RgbdResult;
 
 /// The farthest a colour camera may sit from its depth camera: both are in one
 /// sensor head (a Kinect's are 2.5 cm apart, a RealSense's under 6 cm).
@@ -83,17 +83,8 @@ impl ColourCamera {
         depth_camera: &Intrinsics,
     ) -> RgbdResult<RgbImage> {
         let (w, h) = rgb.dimensions();
-        if depth.dimensions() != (w, h) {
-            return Err(RgbdError::Dimensions {
-                what: "depth image (must match its colour image)",
-                expected_w: w,
-                expected_h: h,
-                found_w: depth.width(),
-                found_h: depth.height(),
-            });
-        }
-        // Per column and per row once: this runs on every frame, on the core
-        // that tracks.
+        check_depth_matches(rgb, depth)?;
+        // Per column and per row once: this runs on every frame as it loads.
         let xn: Vec<f64> = (0..w)
             .map(|u| (f64::from(u) - depth_camera.cx) / depth_camera.fx)
             .collect();

@@ -7,7 +7,7 @@ use semlink_proto::Intrinsics;
 
 use super::{associate, read_camera_file, read_groundtruth, read_index};
 use super::{Association, IndexEntry, PoseStamped, DEFAULT_MAX_DIFF_NS};
-use crate::frame::{DepthImage, RgbdFrame};
+use crate::frame::{check_depth_matches, DepthImage, RgbdFrame};
 use crate::registration::ColourCamera;
 use crate::{RgbdError, RgbdResult};
 
@@ -153,15 +153,7 @@ impl TumDump {
         let depth_path = self.dir.join(&d.file);
         let rgb = load_rgb(&rgb_path)?;
         let depth = load_depth(&depth_path)?;
-        if rgb.dimensions() != depth.dimensions() {
-            return Err(RgbdError::Dimensions {
-                what: "depth image (must match its colour image)",
-                expected_w: rgb.width(),
-                expected_h: rgb.height(),
-                found_w: depth.width(),
-                found_h: depth.height(),
-            });
-        }
+        check_depth_matches(&rgb, &depth)?;
         let rgb = match (&self.colour_camera, &self.intrinsics) {
             (Some(colour), Some(k)) => colour.register_to_depth(&rgb, &depth, k)?,
             _ => rgb,
