@@ -102,9 +102,9 @@ pub fn choose_registration(
         // A distorted camera's depth (TUM's) is published registered.
         return Ok(None);
     }
-    let n = dump.len();
-    let frames = (0..REGISTRATION_FRAMES.min(n))
-        .map(|i| i * n / REGISTRATION_FRAMES.min(n))
+    let (n, count) = (dump.len(), REGISTRATION_FRAMES.min(dump.len()));
+    let frames = (0..count)
+        .map(|i| i * n / count)
         .map(|i| dump.load(i).map(|f| (f.rgb, f.depth)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| CloudError::Internal(e.to_string()))?;

@@ -68,10 +68,11 @@ pub fn read_camera_file(path: &Path) -> RgbdResult<CameraFile> {
             "cy" => k.cy = v,
             "depth_scale" => k.depth_scale = v,
             "rolling_shutter_ms" => k.rolling_shutter_s = v / 1000.0,
-            name if COLOUR_KEYS.contains(&name) => {
-                colour[COLOUR_KEYS.iter().position(|n| *n == name).unwrap_or(0)] = Some(v);
-            }
             name => {
+                if let Some(slot) = COLOUR_KEYS.iter().position(|n| *n == name) {
+                    colour[slot] = Some(v);
+                    continue;
+                }
                 let slot = ["k1", "k2", "p1", "p2", "k3"]
                     .iter()
                     .position(|n| *n == name)

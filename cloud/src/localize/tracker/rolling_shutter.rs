@@ -80,20 +80,32 @@ impl Tracker {
     }
 
     /// The frame's own rate, from the pose `found` and the last frame's;
-    /// `None` when lost or relocalized (a relocalized pose is not a motion
-    /// from the last frame).
+    /// `None` when lost or relocalized.
     pub(super) fn own_rate(
         &self,
         stamp: u64,
         last_world: Isometry3<f64>,
         found: &Option<(Located, usize, TrackState)>,
     ) -> Option<Vector3<f64>> {
+        angular_rate(
+            &self.own_motion(last_world, found)?,
+            self.last_stamp_ns?,
+            stamp,
+        )
+    }
+
+    /// The motion from the last frame to the pose `found`; `None` when lost or
+    /// relocalized (a relocalized pose is not a motion from the last frame).
+    fn own_motion(
+        &self,
+        last_world: Isometry3<f64>,
+        found: &Option<(Located, usize, TrackState)>,
+    ) -> Option<Isometry3<f64>> {
         let (located, _, state) = found.as_ref()?;
         if self.was_lost || *state == TrackState::Relocalized {
             return None;
         }
-        let motion = last_world.inverse() * located.world_from_camera;
-        angular_rate(&motion, self.last_stamp_ns?, stamp)
+        Some(last_world.inverse() * located.world_from_camera)
     }
 
     /// The frame located again when its own rate, from the pose `found`,
@@ -110,7 +122,8 @@ impl Tracker {
         found: &Option<(Located, usize, TrackState)>,
     ) -> Option<(Located, usize, TrackState)> {
         data.sensor.as_ref()?;
-        let own = self.own_rate(stamp, last_world, found)?;
+        let motion = self.own_motion(last_world, found)?;
+        let own = angular_rate(&motion, self.last_stamp_ns?, stamp)?;
         // No rate yet (the first frame after the first keyframe, or after
         // a relocalization): the frame went uncompensated, as at rest.
         let used = self.angular_rate.unwrap_or_else(Vector3::zeros);
@@ -119,7 +132,6 @@ impl Tracker {
             return None;
         }
         self.to_middle_row(camera, data, own);
-        let motion = last_world.inverse() * found.as_ref()?.0.world_from_camera;
         let again = self.locate(camera, data, last_world, Some(motion));
         tracing::trace!(
             change,
