@@ -103,11 +103,17 @@ pub fn choose_registration(
         return Ok(None);
     }
     let (n, count) = (dump.len(), REGISTRATION_FRAMES.min(dump.len()));
-    let frames = (0..count)
+    // A frame that does not load is left out here: tracking reports it as lost.
+    let frames: Vec<_> = (0..count)
         .map(|i| i * n / count)
-        .map(|i| dump.load(i).map(|f| (f.rgb, f.depth)))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| CloudError::Internal(e.to_string()))?;
+        .filter_map(|i| match dump.load(i) {
+            Ok(f) => Some((f.rgb, f.depth)),
+            Err(why) => {
+                tracing::debug!(frame = i, %why, "left out of the registration estimate");
+                None
+            }
+        })
+        .collect();
     let estimate = match estimate_colour_camera(&frames, &k) {
         Ok(e) => e,
         Err(why) => {
@@ -169,6 +175,32 @@ mod tests {
             .unwrap()
             .is_none());
         assert_eq!(dump.load(0).unwrap().rgb, original, "off");
+    }
+
+    #[test]
+    fn a_frame_that_does_not_load_is_left_out_of_the_estimate() {
+        let dir = tempfile::tempdir().unwrap();
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/tum_fr1_rpy_5");
+        for list in ["rgb.txt", "depth.txt", "groundtruth.txt"] {
+            std::fs::copy(src.join(list), dir.path().join(list)).unwrap();
+        }
+        for sub in ["rgb", "depth"] {
+            std::fs::create_dir(dir.path().join(sub)).unwrap();
+            for f in std::fs::read_dir(src.join(sub)).unwrap() {
+                let f = f.unwrap().path();
+                std::fs::copy(&f, dir.path().join(sub).join(f.file_name().unwrap())).unwrap();
+            }
+        }
+        std::fs::write(dir.path().join("camera.txt"), format!("{UNDISTORTED}\n")).unwrap();
+        let mut dump = TumDump::open(dir.path()).unwrap();
+        std::fs::write(
+            dir.path().join(&dump.rgb_entries()[0].file),
+            b"not an image",
+        )
+        .unwrap();
+        assert!(dump.load(0).is_err());
+        let report = choose_registration(&mut dump, ColourRegistration::Auto).unwrap();
+        assert!(report.is_none_or(|r| !r.applied));
     }
 
     #[test]
