@@ -144,7 +144,7 @@ impl EdgeFrame {
     fn new(rgb: &RgbImage, depth: &DepthImage, k: &Intrinsics) -> RgbdResult<Self> {
         let (w, h) = rgb.dimensions();
         check_depth_matches(rgb, depth)?;
-        let grey = image::imageops::blur(&image::imageops::grayscale(rgb), 1.0);
+        let grey = image::imageops::blur(&crate::frame::luma(rgb), 1.0);
         let (width, height) = (w as usize, h as usize);
         let at = |u: usize, v: usize| f32::from(grey.get_pixel(u as u32, v as u32)[0]);
         let mut gradient = vec![0.0f32; width * height];

@@ -84,74 +84,160 @@ impl ColourCamera {
     ) -> RgbdResult<RgbImage> {
         let (w, h) = rgb.dimensions();
         check_depth_matches(rgb, depth)?;
-        // Per column and per row once: this runs on every frame as it loads.
-        let xn: Vec<f64> = (0..w)
-            .map(|u| (f64::from(u) - depth_camera.cx) / depth_camera.fx)
-            .collect();
+        let warp = Warp::new(self, depth_camera, w, h);
         let mut out = RgbImage::new(w, h);
-        let mut row = vec![None; w as usize];
+        let mut inverse_depth = vec![0.0; w as usize];
+        let mut coords = Vec::with_capacity(w as usize);
         for (v, out_row) in (0..h).zip(out.chunks_exact_mut(3 * w as usize)) {
-            nearest_along_row(depth, v, depth_camera.depth_scale, &mut row);
-            let yn = (f64::from(v) - depth_camera.cy) / depth_camera.fy;
-            for ((z, xn), px) in row.iter().zip(&xn).zip(out_row.chunks_exact_mut(3)) {
-                let [uc, vc] = self.project_ray(*xn, yn, *z);
-                px.copy_from_slice(&sample_bilinear(rgb, uc, vc));
-            }
+            warp.inverse_depth_along_row(depth, v, &mut inverse_depth);
+            warp.row(rgb, (v as usize, &inverse_depth), &mut coords, out_row);
         }
         Ok(out)
     }
 }
 
-/// Row `v`'s depth in metres, each hole filled with its nearest reading in the row.
-fn nearest_along_row(depth: &DepthImage, v: u32, scale: f64, out: &mut [Option<f64>]) {
-    let w = out.len();
-    let start = v as usize * w;
-    let readings = &depth.as_raw()[start..start + w];
-    let metres = |d: u16| (d > 0).then(|| f64::from(d) / scale);
-    // Forward, the last reading at or before each pixel; backward, the first
-    // after it where that is nearer.
-    let mut before_at = vec![None; w];
-    let mut last = None;
-    for (u, &d) in readings.iter().enumerate() {
-        if let Some(z) = metres(d) {
-            last = Some((u, z));
+/// [`ColourCamera::project_ray`] rearranged for every pixel of every frame as it
+/// loads (it ran at 18 ms a VGA frame in `f64`, most of a frame's load): with
+/// `s = 1 / (z + oz)`, a pixel lands at `(a[u] + bx[u] s, c[v] + by[v] s)` in
+/// colour pixels, so per pixel there is one reciprocal and two multiply-adds, in
+/// `f32` (a VGA coordinate in 1/256 px is 18 bits, well inside its 24).
+struct Warp {
+    a: Vec<f32>,
+    bx: Vec<f32>,
+    c: Vec<f32>,
+    by: Vec<f32>,
+    /// `oz` in the depth image's units, and metres per unit.
+    oz_units: f32,
+    units_per_metre: f32,
+}
+
+impl Warp {
+    fn new(colour: &ColourCamera, k: &Intrinsics, w: u32, h: u32) -> Self {
+        let [ox, oy, oz] = colour.offset_m;
+        let xn = (0..w).map(|u| (f64::from(u) - k.cx) / k.fx);
+        let yn = (0..h).map(|v| (f64::from(v) - k.cy) / k.fy);
+        let (a, bx) = xn
+            .map(|x| {
+                let a = colour.fx * x + colour.cx;
+                (a as f32, (colour.fx * (ox - x * oz)) as f32)
+            })
+            .unzip();
+        let (c, by) = yn
+            .map(|y| {
+                let c = colour.fy * y + colour.cy;
+                (c as f32, (colour.fy * (oy - y * oz)) as f32)
+            })
+            .unzip();
+        Self {
+            a,
+            bx,
+            c,
+            by,
+            oz_units: (oz * k.depth_scale) as f32,
+            units_per_metre: k.depth_scale as f32,
         }
-        before_at[u] = last.map(|(at, _)| at);
-        out[u] = last.map(|(_, z)| z);
     }
-    let mut next: Option<(usize, f64)> = None;
-    for u in (0..w).rev() {
-        if let Some(z) = metres(readings[u]) {
-            next = Some((u, z));
-        } else if let Some((b, zb)) = next {
-            if before_at[u].is_none_or(|a| b - u < u - a) {
-                out[u] = Some(zb);
+
+    /// Row `v`'s `1 / (z + oz)` per pixel, each hole filled with its nearest
+    /// reading in the row; 0 (infinity) where the row has none, or where a point
+    /// would be at or behind the colour camera.
+    fn inverse_depth_along_row(&self, depth: &DepthImage, v: u32, out: &mut [f32]) {
+        let w = out.len();
+        let start = v as usize * w;
+        let readings = &depth.as_raw()[start..start + w];
+        let s = |d: u16| {
+            let units = f32::from(d) + self.oz_units;
+            // A millimetre in front of the colour camera at the least, as before.
+            if units > 1e-3 * self.units_per_metre {
+                self.units_per_metre / units
+            } else {
+                0.0
+            }
+        };
+        // Forward, the last reading at or before each pixel; backward, the first
+        // after it where that is nearer.
+        let mut last: Option<(usize, f32)> = None;
+        let mut before_at = vec![usize::MAX; w];
+        for (u, &d) in readings.iter().enumerate() {
+            if d > 0 {
+                last = Some((u, s(d)));
+            }
+            if let Some((at, value)) = last {
+                before_at[u] = at;
+                out[u] = value;
+            } else {
+                out[u] = 0.0;
+            }
+        }
+        let mut next: Option<(usize, f32)> = None;
+        for u in (0..w).rev() {
+            let d = readings[u];
+            if d > 0 {
+                next = Some((u, out[u]));
+            } else if let Some((b, value)) = next {
+                let a = before_at[u];
+                if a == usize::MAX || b - u < u - a {
+                    out[u] = value;
+                }
             }
         }
     }
-}
 
-/// Bilinear, clamped to the image: a colour pixel looked up just outside the
-/// colour camera's view takes its edge's colour. Fixed-point weights (1/256):
-/// this runs for every pixel of every frame, and a float `round` is a libm call
-/// on the baseline x86-64 target.
-fn sample_bilinear(img: &RgbImage, u: f64, v: f64) -> [u8; 3] {
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let u = u.clamp(0.0, (w - 1) as f64);
-    let v = v.clamp(0.0, (h - 1) as f64);
-    let (u0, v0) = (u as usize, v as usize);
-    let (u1, v1) = ((u0 + 1).min(w - 1), (v0 + 1).min(h - 1));
-    let a = ((u - u0 as f64) * 256.0) as u32;
-    let b = ((v - v0 as f64) * 256.0) as u32;
-    let raw = img.as_raw();
-    let (r0, r1) = (3 * v0 * w, 3 * v1 * w);
-    let (c0, c1) = (3 * u0, 3 * u1);
-    std::array::from_fn(|c| {
-        let at = |i: usize| u32::from(raw[i + c]);
-        let top = at(r0 + c0) * (256 - a) + at(r0 + c1) * a;
-        let bottom = at(r1 + c0) * (256 - a) + at(r1 + c1) * a;
-        ((top * (256 - b) + bottom * b + (1 << 15)) >> 16) as u8
-    })
+    /// One output row, bilinear and clamped to the image: a colour pixel looked up
+    /// just outside the colour camera's view takes its edge's colour. Fixed-point
+    /// weights (1/256), truncated towards the pixel's top-left as before. Each
+    /// lookup reads two pixel pairs, one per row, as one slice each (the last
+    /// column and row are reached at weight 255/256 of their own pixel).
+    fn row(
+        &self,
+        rgb: &RgbImage,
+        (v, inverse_depth): (usize, &[f32]),
+        coords: &mut Vec<(u32, u32)>,
+        out: &mut [u8],
+    ) {
+        let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+        let raw = rgb.as_raw();
+        if w < 2 || h < 2 {
+            // Nothing to interpolate between: the first pixel's colour.
+            for px in out.chunks_exact_mut(3) {
+                px.copy_from_slice(&raw[..3]);
+            }
+            return;
+        }
+        let stride = 3 * w;
+        let (u_max, v_max) = (((w - 1) * 256 - 1) as f32, ((h - 1) * 256 - 1) as f32);
+        let (c, by) = (self.c[v], self.by[v]);
+        // Coordinates first, in a loop of its own that the compiler vectorizes;
+        // then the lookups, which it cannot.
+        coords.clear();
+        coords.extend(
+            inverse_depth
+                .iter()
+                .zip(&self.a)
+                .zip(&self.bx)
+                .map(|((&s, &a), &bx)| {
+                    // `as` saturates and maps NaN to 0; the clamp keeps it in the image.
+                    let uf = ((a + bx * s) * 256.0).clamp(0.0, u_max) as u32;
+                    let vf = ((c + by * s) * 256.0).clamp(0.0, v_max) as u32;
+                    (uf, vf)
+                }),
+        );
+        for (px, &(uf, vf)) in out.chunks_exact_mut(3).zip(coords.iter()) {
+            let (uf, vf) = (uf as usize, vf as usize);
+            let (fa, fb) = ((uf & 255) as u32, (vf & 255) as u32);
+            let at = 3 * (uf >> 8) + (vf >> 8) * stride;
+            let (Some(top), Some(bottom)) =
+                (raw.get(at..at + 6), raw.get(at + stride..at + stride + 6))
+            else {
+                continue;
+            };
+            for (ch, dst) in px.iter_mut().enumerate() {
+                let t = u32::from(top[ch]) * (256 - fa) + u32::from(top[ch + 3]) * fa;
+                let b = u32::from(bottom[ch]) * (256 - fa) + u32::from(bottom[ch + 3]) * fa;
+                *dst = ((t * (256 - fb) + b * fb + (1 << 15)) >> 16) as u8;
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -134,14 +134,12 @@ fn a_hole_in_depth_takes_its_nearest_reading_along_the_row() {
     for (u, d) in [(1, 5000), (5, 10000)] {
         depth.put_pixel(u, 0, Luma([d]));
     }
-    let mut row = vec![None; 7];
-    nearest_along_row(&depth, 0, SCALE, &mut row);
-    let want = [1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0].map(Some);
-    assert_eq!(row, want);
-    nearest_along_row(&depth, 1, SCALE, &mut row);
-    assert_eq!(
-        row,
-        vec![None; 7],
-        "a row with no reading looks at infinity"
-    );
+    let mut k = depth_camera();
+    (k.cx, k.cy) = (3.0, 0.5);
+    let warp = Warp::new(&ColourCamera::same_as(&k), &k, 7, 2);
+    let mut row = vec![-1.0; 7];
+    warp.inverse_depth_along_row(&depth, 0, &mut row);
+    assert_eq!(row, [1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]);
+    warp.inverse_depth_along_row(&depth, 1, &mut row);
+    assert_eq!(row, [0.0; 7], "a row with no reading looks at infinity");
 }

@@ -37,7 +37,7 @@ fn depth_edges(depth: &DepthImage) -> Vec<(i32, i32)> {
 }
 
 fn gradient_magnitude(rgb: &RgbImage) -> GrayImage {
-    let grey = image::imageops::grayscale(rgb);
+    let grey = semlink_rgbd::frame::luma(rgb);
     let (w, h) = grey.dimensions();
     let mut g = GrayImage::new(w, h);
     for v in 1..h - 1 {
