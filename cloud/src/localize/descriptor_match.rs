@@ -49,25 +49,33 @@ pub fn match_ratio(query: &[Descriptor], train: &[Descriptor], ratio: f32) -> Ve
     out
 }
 
-/// For each query: `(nearest train index, its distance, the second distance)`
-/// (`u32::MAX` where there is no second); ties go to the lower train index.
+/// Runs `f` compiled with the CPU's `popcnt` where it has one: the Hamming
+/// distances in `f` (inlined into it) are then one instruction a word instead of
+/// the baseline target's bit-twiddling, about twice as fast in the matching
+/// loops. The baseline build stays, for a CPU without it.
 // The one unsafe call: a `target_feature` function on a CPU just checked to
 // have the feature (std's runtime dispatch; no well-kept crate does less).
 #[allow(unsafe_code)]
-fn two_nearest(query: &[Descriptor], train: &[Descriptor]) -> Vec<(usize, u32, u32)> {
+#[inline(always)]
+pub fn with_popcnt<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("popcnt") {
         // SAFETY: the CPU has popcnt, the only feature the function enables.
-        return unsafe { two_nearest_popcnt(query, train) };
+        return unsafe { popcnt_enabled(f) };
     }
-    two_nearest_portable(query, train)
+    f()
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "popcnt")]
-fn two_nearest_popcnt(query: &[Descriptor], train: &[Descriptor]) -> Vec<(usize, u32, u32)> {
-    // The same code as the portable one, compiled with popcnt in the loop.
-    two_nearest_portable(query, train)
+fn popcnt_enabled<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+/// For each query: `(nearest train index, its distance, the second distance)`
+/// (`u32::MAX` where there is no second); ties go to the lower train index.
+fn two_nearest(query: &[Descriptor], train: &[Descriptor]) -> Vec<(usize, u32, u32)> {
+    with_popcnt(|| two_nearest_portable(query, train))
 }
 
 #[inline(always)]

@@ -87,13 +87,28 @@ impl OrbExtractor {
             .map(|k| Point2::new(f64::from(k.pt().x), f64::from(k.pt().y)))
             .collect();
         let levels = kps.iter().map(|k| k.octave().clamp(0, 255) as u8).collect();
-        let mut bits = Vec::with_capacity(kps.len());
-        for row in 0..descriptors.rows() {
-            let mut d = [0u8; 32];
-            for (i, b) in d.iter_mut().enumerate() {
-                *b = *descriptors.at_2d::<u8>(row, i as i32)?;
+        // One 32-byte row per keypoint; read as one slice (byte by byte through
+        // `at_2d` it was 32 000 calls, ~1.5 ms a frame). No keypoints: no rows.
+        let bits: Vec<Descriptor> = if descriptors.rows() == 0 {
+            Vec::new()
+        } else {
+            if descriptors.typ() != core::CV_8UC1 || descriptors.cols() != 32 {
+                return Err(opencv::Error::new(
+                    core::StsUnmatchedFormats,
+                    "ORB descriptors are not 32 bytes a row",
+                ));
             }
-            bits.push(d);
+            descriptors
+                .data_bytes()?
+                .chunks_exact(32)
+                .filter_map(|row| row.try_into().ok())
+                .collect()
+        };
+        if bits.len() != kps.len() {
+            return Err(opencv::Error::new(
+                core::StsUnmatchedSizes,
+                format!("{} ORB descriptors for {} keypoints", bits.len(), kps.len()),
+            ));
         }
         Ok(Features {
             keypoints,

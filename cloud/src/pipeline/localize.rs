@@ -3,7 +3,8 @@
 //! decoder waits when tracking falls behind, so no frame is skipped unseen), poses
 //! go out over another, and after a loop closure the moved keyframe poses go out
 //! too, for the mapper. Local BA (ORB-SLAM's local mapping) and loop closing are
-//! tasks of their own beside it, so that neither holds up the next frame.
+//! tasks of their own on the background pool, below tracking's priority, so that
+//! neither holds up the next frame.
 
 use tokio::sync::mpsc::{self, error::TryRecvError, Receiver, Sender, UnboundedReceiver};
 use tokio::task::JoinHandle;
@@ -57,17 +58,23 @@ pub fn spawn(cfg: TrackerConfig, capacity: usize) -> Localizer {
     let (job_tx, job_rx) = mpsc::unbounded_channel::<LoopInput>();
     let (loop_tx, loop_rx) = mpsc::unbounded_channel::<LoopResult>();
     let pool = stage_pool::tracking();
+    // Local BA and loop closing on the background pool: its threads are below
+    // tracking's priority, so that where they share a core with tracking the
+    // kernel preempts them for the next frame. On the tracking pool a keyframe's
+    // loop search held its thread, and on one core held the next frame with it
+    // (p95 75 ms on fr1/rpy, 32 ms without loop closing).
+    let behind = stage_pool::background();
     let ba = cfg.local_ba.then(|| {
         let (ba_tx, ba_rx) = mpsc::unbounded_channel::<BaJob>();
         let (done_tx, done) = mpsc::unbounded_channel::<Option<BaResult>>();
-        pool.spawn(local_ba_task(ba_rx, done_tx));
+        behind.spawn(local_ba_task(ba_rx, done_tx));
         LocalBa {
             jobs: Some(ba_tx),
             done,
             outstanding: false,
         }
     });
-    pool.spawn(loop_closing_task(cfg.clone(), job_rx, loop_tx));
+    behind.spawn(loop_closing_task(cfg.clone(), job_rx, loop_tx));
     let task = pool.spawn(tracking_task(
         cfg,
         rx,

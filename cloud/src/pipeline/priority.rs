@@ -1,9 +1,11 @@
 //! The live service's background stages yield the CPU to tracking: on a small
 //! server tracking has to see every frame at the stream's rate, while segmentation
 //! and fusion take what is left (and skip frames by their policy when that is not
-//! enough).
+//! enough). The offline tools' replay of a dump (the sensor's and the edge's
+//! work) runs at the same lower priority.
 
-/// The nice value of segmentation and mapping threads in `serve` (0 is normal).
+/// The nice value of segmentation and mapping threads in `serve`, and of a
+/// replayed dump's reader (0 is normal).
 pub const BACKGROUND_NICE: i32 = 10;
 
 /// Lowers the calling thread's priority to [`BACKGROUND_NICE`]; logs if the system

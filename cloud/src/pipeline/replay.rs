@@ -198,6 +198,11 @@ pub fn spawn_paced_decoder(
     std::thread::Builder::new()
         .name("decode".into())
         .spawn(move || -> CloudResult<Vec<LostFrame>> {
+            // This thread stands in for the sensor, the edge and the link (it reads
+            // the dump, registers it, runs the edge's encoder): below the stages'
+            // priority, as on another machine, so that on a small server it reads
+            // ahead while they wait and does not slow the frame they work on.
+            super::priority::background_thread();
             let stamps = dump.associated_stamps();
             let mut unreadable = Vec::new();
             let started = std::time::Instant::now();

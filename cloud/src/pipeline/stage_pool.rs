@@ -3,9 +3,11 @@
 //! their own: each waits for its next input without holding a thread, so a server's
 //! thread count is fixed by these pools however many runs are open. Two pools, as the
 //! threads were split before: the **tracking** pool (every stage on the path of an
-//! ack, and loop closing / local BA, which ORB-SLAM runs at tracking's priority) and
-//! the **background** pool for mapping, below tracking's priority
-//! ([`super::priority`]). Segmentation has its own pool (`segment::pool`).
+//! ack) and the **background** pool for mapping, loop closing and local BA, below
+//! tracking's priority ([`super::priority`]). A task holds its thread until its
+//! next wait, so a keyframe's loop search on the tracking pool held up the next
+//! frame wherever the two shared a thread; on the background pool the kernel
+//! preempts it for tracking. Segmentation has its own pool (`segment::pool`).
 //!
 //! The pools are tokio runtimes (a work-stealing scheduler that is already a
 //! dependency); the stages' work between two inputs is CPU work, which is what these
@@ -99,12 +101,12 @@ pub fn configure(threads: usize) -> CloudResult<()> {
     Ok(())
 }
 
-/// The ack path, localization, loop closing and local BA.
+/// The ack path and tracking.
 pub fn tracking() -> &'static Handle {
     pools().tracking.handle()
 }
 
-/// Mapping, below tracking's priority.
+/// Mapping, loop closing and local BA, below tracking's priority.
 pub fn background() -> &'static Handle {
     pools().background.handle()
 }

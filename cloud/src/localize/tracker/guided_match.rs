@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Point2};
 
 use super::map_points::MapPoint;
 use crate::localize::camera::Pinhole;
-use crate::localize::descriptor_match::Descriptor;
+use crate::localize::descriptor_match::{with_popcnt, Descriptor};
 
 /// ORB-SLAM's `TH_HIGH`: the largest descriptor distance accepted.
 pub const MAX_DISTANCE: u32 = 100;
@@ -77,6 +77,17 @@ pub fn match_by_projection(
     camera_from_world: &Isometry3<f64>,
     points: &[MapPoint],
     ids: &[usize],
+    frame: &FrameKeypoints,
+    radius_px: f64,
+) -> Vec<(usize, usize)> {
+    with_popcnt(|| match_in_windows(cam, camera_from_world, (points, ids), frame, radius_px))
+}
+
+#[inline(always)]
+fn match_in_windows(
+    cam: &Pinhole,
+    camera_from_world: &Isometry3<f64>,
+    (points, ids): (&[MapPoint], &[usize]),
     frame: &FrameKeypoints,
     radius_px: f64,
 ) -> Vec<(usize, usize)> {

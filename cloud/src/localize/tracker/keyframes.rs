@@ -75,7 +75,7 @@ impl Tracker {
                     features: data.features.clone(),
                     points: data.points.clone(),
                     surface: Arc::clone(&data.surface),
-                    thumbnail: data.thumbnail.clone(),
+                    thumbnail: data.thumbnail.get().to_vec(),
                     odometry,
                     pose,
                 })));
@@ -89,7 +89,7 @@ impl Tracker {
             points: data.points,
             point_ids,
             surface: data.surface,
-            thumbnail: data.thumbnail,
+            thumbnail: data.thumbnail.into_vec(),
             reference_inliers: 0,
         });
         id

@@ -38,6 +38,9 @@ impl MapPoint {
         self.descriptors.push(descriptor);
     }
 
+    // Inlined into the matching loops, which are compiled with popcnt
+    // (`descriptor_match::with_popcnt`).
+    #[inline(always)]
     pub fn distance(&self, d: &Descriptor) -> u32 {
         self.descriptors
             .iter()

@@ -42,7 +42,7 @@ pub mod rolling_shutter;
 pub use config::TrackerConfig;
 pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
-use relocalize::thumbnail;
+use relocalize::Thumbnail;
 
 use super::camera::{Camera, UndistortGrid};
 use super::features::{CvResult, Features, OrbExtractor};
@@ -175,7 +175,7 @@ struct FrameData {
     grid: KeypointGrid,
     points: Vec<Option<Point3<f64>>>,
     surface: Arc<Surface>,
-    thumbnail: Vec<f32>,
+    thumbnail: Thumbnail,
 }
 
 /// A frame's pose and the map points its keypoints matched (inliers only).
@@ -507,7 +507,7 @@ impl Tracker {
         grid: &UndistortGrid,
         frame: &RgbdFrame,
     ) -> CvResult<FrameData> {
-        let gray = image::imageops::grayscale(&frame.rgb);
+        let gray = semlink_rgbd::frame::luma(&frame.rgb);
         let features = self.orb.extract(&gray)?;
         let points: Vec<Option<Point3<f64>>> = features
             .keypoints
@@ -543,7 +543,7 @@ impl Tracker {
                 &frame.depth,
                 self.cfg.max_depth_m,
             )),
-            thumbnail: thumbnail(&gray),
+            thumbnail: Thumbnail::of(gray),
         })
     }
 

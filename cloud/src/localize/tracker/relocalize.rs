@@ -9,13 +9,48 @@ use crate::localize::camera::Camera;
 
 /// 32x24 zero-mean unit-norm thumbnail: a cheap global descriptor whose dot
 /// product is the normalized cross-correlation of two views.
-pub(super) fn thumbnail(gray: &GrayImage) -> Vec<f32> {
+fn thumbnail(gray: &GrayImage) -> Vec<f32> {
     let small = image::imageops::resize(gray, 32, 24, image::imageops::FilterType::Triangle);
     let v: Vec<f32> = small.as_raw().iter().map(|&p| f32::from(p)).collect();
     let mean = v.iter().sum::<f32>() / v.len() as f32;
     let centred: Vec<f32> = v.iter().map(|x| x - mean).collect();
     let norm = centred.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
     centred.iter().map(|x| x / norm).collect()
+}
+
+/// A frame's [`thumbnail`], made the first time it is asked for: only keyframes
+/// and a lost frame's relocalization need one, and the resize costs ~2 ms a VGA
+/// frame, more than a tenth of tracking one.
+pub(super) struct Thumbnail {
+    grey: GrayImage,
+    made: std::cell::OnceCell<Vec<f32>>,
+}
+
+impl Thumbnail {
+    pub(super) fn of(grey: GrayImage) -> Self {
+        Self {
+            grey,
+            made: std::cell::OnceCell::new(),
+        }
+    }
+
+    /// One that is already made (a test's frame without an image).
+    #[cfg(test)]
+    pub(super) fn made(thumbnail: Vec<f32>) -> Self {
+        Self {
+            grey: GrayImage::new(0, 0),
+            made: thumbnail.into(),
+        }
+    }
+
+    pub(super) fn get(&self) -> &[f32] {
+        self.made.get_or_init(|| thumbnail(&self.grey))
+    }
+
+    pub(super) fn into_vec(self) -> Vec<f32> {
+        self.get();
+        self.made.into_inner().unwrap_or_default()
+    }
 }
 
 pub(super) fn similarity(a: &[f32], b: &[f32]) -> f32 {
@@ -39,7 +74,7 @@ impl Tracker {
         data: &FrameData,
     ) -> Option<(usize, Isometry3<f64>, usize)> {
         for (kf, _) in self
-            .ranked_candidates(&data.thumbnail, self.keyframes.len())
+            .ranked_candidates(data.thumbnail.get(), self.keyframes.len())
             .into_iter()
             .take(5)
         {

@@ -392,7 +392,7 @@ mod tests {
                 &DepthImage::new(640, 480),
                 4.0,
             )),
-            thumbnail: Vec::new(),
+            thumbnail: super::super::Thumbnail::made(Vec::new()),
         };
         let tracker = Tracker::new(TrackerConfig::default()).expect("a tracker");
         let mut data = frame(Some(SensorKeypoints {
