@@ -43,7 +43,8 @@ pub fn check_depth_matches(rgb: &RgbImage, depth: &DepthImage) -> RgbdResult<()>
 
 /// `image::imageops::grayscale` of an RGB image, to the bit (sRGB luma weights,
 /// truncated), as one pass over the raw bytes: the generic one goes pixel by
-/// pixel through `GenericImageView` and cost the tracker ~2 ms a VGA frame.
+/// pixel through `GenericImageView`, 5 % of the tracking thread's time in a
+/// profile of 7-Scenes (this one: 0.6 ms a VGA frame).
 pub fn luma(rgb: &RgbImage) -> GrayImage {
     let grey = rgb
         .as_raw()

@@ -51,8 +51,8 @@ pub fn match_ratio(query: &[Descriptor], train: &[Descriptor], ratio: f32) -> Ve
 
 /// Runs `f` compiled with the CPU's `popcnt` where it has one: the Hamming
 /// distances in `f` (inlined into it) are then one instruction a word instead of
-/// the baseline target's bit-twiddling, about twice as fast in the matching
-/// loops. The baseline build stays, for a CPU without it.
+/// the baseline target's bit arithmetic. The baseline build stays, for a CPU
+/// without it.
 // The one unsafe call: a `target_feature` function on a CPU just checked to
 // have the feature (std's runtime dispatch; no well-kept crate does less).
 #[allow(unsafe_code)]

@@ -50,15 +50,8 @@ impl ColourCamera {
     /// Where depth pixel `(u, v)` at `z` metres (or at infinity: `None`) lands in
     /// the colour image.
     pub fn project(&self, depth_camera: &Intrinsics, u: f64, v: f64, z: Option<f64>) -> [f64; 2] {
-        self.project_ray(
-            (u - depth_camera.cx) / depth_camera.fx,
-            (v - depth_camera.cy) / depth_camera.fy,
-            z,
-        )
-    }
-
-    /// [`Self::project`] from the depth camera's normalised ray `(xn, yn, 1)`.
-    fn project_ray(&self, xn: f64, yn: f64, z: Option<f64>) -> [f64; 2] {
+        let xn = (u - depth_camera.cx) / depth_camera.fx;
+        let yn = (v - depth_camera.cy) / depth_camera.fy;
         let [ox, oy, oz] = self.offset_m;
         match z {
             Some(z) if z + oz > 1e-3 => {
@@ -96,7 +89,7 @@ impl ColourCamera {
     }
 }
 
-/// [`ColourCamera::project_ray`] rearranged for every pixel of every frame as it
+/// [`ColourCamera::project`] rearranged for every pixel of every frame as it
 /// loads (it ran at 18 ms a VGA frame in `f64`, most of a frame's load): with
 /// `s = 1 / (z + oz)`, a pixel lands at `(a[u] + bx[u] s, c[v] + by[v] s)` in
 /// colour pixels, so per pixel there is one reciprocal and two multiply-adds, in
@@ -147,7 +140,7 @@ impl Warp {
         let readings = &depth.as_raw()[start..start + w];
         let s = |d: u16| {
             let units = f32::from(d) + self.oz_units;
-            // A millimetre in front of the colour camera at the least, as before.
+            // A millimetre in front of the colour camera at the least, as `project` asks.
             if units > 1e-3 * self.units_per_metre {
                 self.units_per_metre / units
             } else {
@@ -185,7 +178,7 @@ impl Warp {
 
     /// One output row, bilinear and clamped to the image: a colour pixel looked up
     /// just outside the colour camera's view takes its edge's colour. Fixed-point
-    /// weights (1/256), truncated towards the pixel's top-left as before. Each
+    /// weights (1/256), the coordinate truncated towards the pixel's top-left. Each
     /// lookup reads two pixel pairs, one per row, as one slice each (the last
     /// column and row are reached at weight 255/256 of their own pixel).
     fn row(

@@ -19,8 +19,8 @@ fn thumbnail(gray: &GrayImage) -> Vec<f32> {
 }
 
 /// A frame's [`thumbnail`], made the first time it is asked for: only keyframes
-/// and a lost frame's relocalization need one, and the resize costs ~2 ms a VGA
-/// frame, more than a tenth of tracking one.
+/// and a lost frame's relocalization need one, and the resize was 6 % of the
+/// tracking thread's time in a profile of 7-Scenes (~1 ms a VGA frame).
 pub(super) struct Thumbnail {
     grey: GrayImage,
     made: std::cell::OnceCell<Vec<f32>>,
@@ -48,8 +48,8 @@ impl Thumbnail {
     }
 
     pub(super) fn into_vec(self) -> Vec<f32> {
-        self.get();
-        self.made.into_inner().unwrap_or_default()
+        let Self { grey, made } = self;
+        made.into_inner().unwrap_or_else(|| thumbnail(&grey))
     }
 }
 
