@@ -139,6 +139,10 @@ enum Command {
         /// Track without loop closure (odometry only), for comparison.
         #[arg(long)]
         no_loop_closure: bool,
+        /// Pose-graph edges between keyframes sharing at least this many map points
+        /// (ORB-SLAM's essential graph); 0: odometry and loop edges only.
+        #[arg(long, default_value_t = TrackerConfig::default().covisibility_edge_min_shared)]
+        covisibility_edges: usize,
         /// Also refine every PnP pose by ICP on the depth images.
         #[arg(long)]
         icp_refine: bool,
@@ -224,6 +228,7 @@ fn main() -> Result<()> {
             out,
             plot,
             no_loop_closure,
+            covisibility_edges,
             icp_refine,
             local_ba,
             keyframe_first,
@@ -244,6 +249,7 @@ fn main() -> Result<()> {
             };
             let cfg = TrackerConfig {
                 loop_closure: !no_loop_closure,
+                covisibility_edge_min_shared: covisibility_edges,
                 icp_refine,
                 local_ba,
                 local_map_first: !keyframe_first,

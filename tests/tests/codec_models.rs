@@ -151,6 +151,19 @@ fn eval_prints_the_named_figures() {
         per_point.len(),
         report["rd"]["ours"].as_array().map_or(0, Vec::len)
     );
+    // Against H.264's smallest stream, qp 46's here.
+    for p in per_point {
+        let (ratio, ours) = (
+            p["smallest_h264_ratio"].as_f64(),
+            p["bytes_per_frame"].as_f64(),
+        );
+        let smallest = h264[1]["bytes_per_frame"].as_f64();
+        assert!(
+            matches!((ratio, ours, smallest), (Some(r), Some(o), Some(s)) if (r * o - s).abs() < 1e-6 * s),
+            "{p}"
+        );
+        assert_eq!(p["smallest_h264_psnr_db"], h264[1]["psnr_db"], "{p}");
+    }
     assert!(
         report["encode_ms_640x480"]["h264-qp30"]
             .as_f64()

@@ -125,10 +125,10 @@ fn bench_json_has_the_documented_keys() {
 
 #[test]
 fn bench_times_a_learned_encoder_as_the_agent_runs_it() {
-    let model = common::repo_root().join("models/codec/semvq-92e4767e");
+    let model = common::repo_root().join("models/codec/semvq-778b5102");
     let manifest = model.join("manifest.json");
     let v = bench_json(&["--frames", "2", "--model", manifest.to_str().unwrap()]);
-    let row = &v["learned"]["semvq-92e4767e"];
+    let row = &v["learned"]["semvq-778b5102"];
     let bytes = row["bytes_per_frame"].as_f64().expect("bytes");
     // The 16x model's 40x30 grid of 8-bit indices, entropy coded: well under raw.
     assert!(bytes > 0.0 && bytes < 1200.0, "{row}");

@@ -363,6 +363,9 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         super::eval_h264::rd_points(&stream, &args.h264_qps, args.keyframe_interval, || {
             bar.inc(1)
         })?;
+    let smallest_h264 = h264_points
+        .iter()
+        .min_by(|a, b| a.bytes_per_frame.total_cmp(&b.bytes_per_frame));
     let h264_per_point = rd
         .get("ours")
         .map(|v| {
@@ -372,6 +375,9 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
                     psnr_db: p.psnr_db,
                     bytes_per_frame: p.bytes_per_frame,
                     ratio: bytes_at_psnr(&h264_points, p.psnr_db).map(|b| b / p.bytes_per_frame),
+                    smallest_h264_ratio: smallest_h264
+                        .map(|s| s.bytes_per_frame / p.bytes_per_frame),
+                    smallest_h264_psnr_db: smallest_h264.map(|s| s.psnr_db),
                 })
                 .collect()
         })

@@ -78,6 +78,12 @@ pub struct H264Ratio {
     /// H.264 bytes ÷ ours at this PSNR (above 1: ours needs fewer), when
     /// H.264's measured quantizers reach it.
     pub ratio: Option<f64>,
+    /// H.264's smallest stream (its highest measured quantizer; qp 51 is the
+    /// largest H.264 has, so no H.264 stream of this keyframe interval is
+    /// smaller) ÷ ours, and that stream's PSNR: where `ratio` is missing
+    /// because ours is below H.264's range, this is what H.264 can do instead.
+    pub smallest_h264_ratio: Option<f64>,
+    pub smallest_h264_psnr_db: Option<f64>,
 }
 
 pub(super) fn write_plots(
@@ -258,12 +264,17 @@ impl EvalReport {
         }
         for p in &self.h264_ratio_per_point {
             s.push_str(&format!(
-                "  {:<22} {:.2} dB, {:.0} bytes: H.264 at equal PSNR {}\n",
+                "  {:<22} {:.2} dB, {:.0} bytes: H.264 at equal PSNR {}{}\n",
                 p.label,
                 p.psnr_db,
                 p.bytes_per_frame,
                 p.ratio
                     .map_or("outside H.264's range".into(), |r| format!("{r:.2}x ours")),
+                p.smallest_h264_ratio
+                    .zip(p.smallest_h264_psnr_db)
+                    .map_or(String::new(), |(r, db)| format!(
+                        ", H.264's smallest stream {r:.2}x ({db:.2} dB)"
+                    )),
             ));
         }
         s.push_str("\ntime per frame: encode (edge, 1 thread) / decode (cloud, 1 thread) ms, bits; end-to-end ms at link Mbit/s\n");

@@ -157,4 +157,47 @@ mod tests {
             "first pose fixed"
         );
     }
+
+    #[test]
+    fn covisibility_edges_keep_a_loops_correction_off_the_keyframes_sharing_points() {
+        // Six keyframes 5 cm apart on a line as tracked; the loop (0 → 5) says
+        // the last is 20 cm from the first, not 25.
+        let step = Isometry3::translation(0.05, 0.0, 0.0);
+        let poses: Vec<Isometry3<f64>> = (0..6)
+            .map(|i| Isometry3::translation(0.05 * f64::from(i), 0.0, 0.0))
+            .collect();
+        let edge = |from: usize, to: usize, relative, is_loop| Edge {
+            from,
+            to,
+            relative,
+            is_loop,
+        };
+        let mut edges: Vec<Edge> = (1..6).map(|i| edge(i - 1, i, step, false)).collect();
+        edges.push(edge(0, 5, Isometry3::translation(0.20, 0.0, 0.0), true));
+        let span =
+            |ps: &[Isometry3<f64>]| (ps[3].translation.vector - ps[0].translation.vector).norm();
+        // Odometry alone: the 5 cm spread over every step, keyframes 0–3 too.
+        let chain = optimize(&poses, &edges).expect("solves");
+        assert!(
+            span(&chain) < 0.135,
+            "0 → 3 without covisibility: {}",
+            span(&chain)
+        );
+        // Keyframes 0–3 see the same points: their edges hold them as tracked,
+        // and the correction goes to the steps after them.
+        for (a, b) in [(0, 2), (0, 3), (1, 3)] {
+            edges.push(edge(a, b, poses[a].inverse() * poses[b], false));
+        }
+        let essential = optimize(&poses, &edges).expect("solves");
+        assert!(
+            (span(&essential) - 0.15).abs() < 0.01,
+            "0 → 3: {}",
+            span(&essential)
+        );
+        let last = essential[5].translation.vector.x;
+        assert!(
+            last < 0.23,
+            "the loop still pulls the last keyframe: {last}"
+        );
+    }
 }

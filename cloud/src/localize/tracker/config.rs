@@ -27,6 +27,12 @@ pub struct TrackerConfig {
     pub loop_max_correction_ratio: f64,
     pub loop_max_correction_m: f64,
     pub loop_max_correction_deg: f64,
+    /// A new keyframe sharing at least this many map points with an older one
+    /// (besides the one it was tracked against) gets a pose-graph edge to it
+    /// too, ORB-SLAM's essential graph: a loop's correction then bends the
+    /// graph where the keyframes share little, not evenly along the path.
+    /// 0: odometry and loop edges only.
+    pub covisibility_edge_min_shared: usize,
     /// Window half-size for matching by projection with the motion model, pixels.
     pub search_radius_px: f64,
     /// Local bundle adjustment after each keyframe (on its own thread). Off
@@ -72,6 +78,7 @@ impl Default for TrackerConfig {
             loop_max_correction_ratio: 0.5,
             loop_max_correction_m: 0.1,
             loop_max_correction_deg: 15.0,
+            covisibility_edge_min_shared: 100,
             search_radius_px: 15.0,
             local_ba: false,
             local_map_first: true,

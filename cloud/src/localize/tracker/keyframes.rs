@@ -68,6 +68,7 @@ impl Tracker {
             }
         }
         if self.cfg.loop_closure {
+            let covisibility = self.covisibility_edges(id, &pose, &point_ids, odometry.as_ref());
             if let Some((camera, _)) = &self.camera {
                 self.loop_jobs.push(LoopInput::Keyframe(Box::new(LoopJob {
                     id,
@@ -77,6 +78,7 @@ impl Tracker {
                     surface: Arc::clone(&data.surface),
                     thumbnail: data.thumbnail.get().to_vec(),
                     odometry,
+                    covisibility,
                     pose,
                 })));
             }
@@ -93,6 +95,33 @@ impl Tracker {
             reference_inliers: 0,
         });
         id
+    }
+
+    /// Edges to the older keyframes seeing at least
+    /// `covisibility_edge_min_shared` of keyframe `id`'s points, other than the
+    /// one its odometry edge comes from: their relative poses as tracked now.
+    fn covisibility_edges(
+        &self,
+        id: usize,
+        pose: &Isometry3<f64>,
+        point_ids: &[Option<usize>],
+        odometry: Option<&Edge>,
+    ) -> Vec<Edge> {
+        let min_shared = self.cfg.covisibility_edge_min_shared;
+        if min_shared == 0 {
+            return Vec::new();
+        }
+        self.map
+            .covisible(point_ids, id)
+            .into_iter()
+            .filter(|&(kf, n)| n >= min_shared && kf < id && odometry.is_none_or(|e| e.from != kf))
+            .map(|(kf, _)| Edge {
+                from: kf,
+                to: id,
+                relative: self.keyframes[kf].pose.inverse() * pose,
+                is_loop: false,
+            })
+            .collect()
     }
 
     /// The newest keyframes and every point they see, the other keyframes

@@ -27,6 +27,9 @@ pub struct LoopJob {
     pub(super) thumbnail: Vec<f32>,
     /// From the keyframe it was tracked against (none for the first).
     pub(super) odometry: Option<Edge>,
+    /// From older keyframes that see many of its points (`TrackerConfig::
+    /// covisibility_edge_min_shared`), their relative poses as tracked.
+    pub(super) covisibility: Vec<Edge>,
     /// Where the tracker placed it: the first keyframe's pose starts the chain
     /// (not the identity when the tracker was seeded, see `Tracker::seed`).
     pub(super) pose: Isometry3<f64>,
@@ -54,7 +57,10 @@ pub struct LoopCloser {
     keyframes: Vec<LoopJob>,
     /// This stage's own keyframe poses: chained from odometry, then optimized.
     poses: Vec<Isometry3<f64>>,
+    /// Odometry and loop edges: the path a loop's correction is measured on.
     edges: Vec<Edge>,
+    /// Covisibility edges: they stiffen the graph where keyframes share points.
+    covisibility: Vec<Edge>,
     /// A verified loop waiting for a next keyframe to confirm it:
     /// `(keyframe, old keyframe, relative)`.
     pending: Option<(usize, usize, Isometry3<f64>)>,
@@ -74,6 +80,7 @@ impl LoopCloser {
             keyframes: Vec::new(),
             poses: Vec::new(),
             edges: Vec::new(),
+            covisibility: Vec::new(),
             pending: None,
             closed: 0,
         }
@@ -103,14 +110,15 @@ impl LoopCloser {
                 moved[id] = true;
             }
         }
-        for e in self.edges.iter_mut().filter(|e| !e.is_loop) {
+        let odometry = self.edges.iter_mut().filter(|e| !e.is_loop);
+        for e in odometry.chain(self.covisibility.iter_mut()) {
             if moved.get(e.from) == Some(&true) && moved.get(e.to) == Some(&true) {
                 e.relative = self.poses[e.from].inverse() * self.poses[e.to];
             }
         }
     }
 
-    fn keyframe(&mut self, job: LoopJob) -> Option<LoopResult> {
+    fn keyframe(&mut self, mut job: LoopJob) -> Option<LoopResult> {
         if job.id != self.keyframes.len() {
             tracing::warn!(
                 got = job.id,
@@ -129,6 +137,7 @@ impl LoopCloser {
         if let Some(e) = job.odometry {
             self.edges.push(e);
         }
+        self.covisibility.append(&mut job.covisibility);
         self.poses.push(pose);
         self.keyframes.push(job);
         let id = self.keyframes.len() - 1;
@@ -158,7 +167,13 @@ impl LoopCloser {
             relative,
             is_loop: true,
         });
-        if let Some(optimized) = graph::optimize(&self.poses, &self.edges) {
+        let graph: Vec<Edge> = self
+            .edges
+            .iter()
+            .chain(&self.covisibility)
+            .copied()
+            .collect();
+        if let Some(optimized) = graph::optimize(&self.poses, &graph) {
             self.poses = optimized;
         }
         self.closed += 1;
