@@ -68,8 +68,9 @@ impl Tracker {
             }
         }
         if self.cfg.loop_closure {
-            let covisibility = self.covisibility_edges(id, &pose, &point_ids, odometry.as_ref());
             if let Some((camera, _)) = &self.camera {
+                let covisibility =
+                    self.covisibility_edges(id, &pose, &point_ids, odometry.as_ref());
                 self.loop_jobs.push(LoopInput::Keyframe(Box::new(LoopJob {
                     id,
                     camera: camera.clone(),
@@ -114,12 +115,14 @@ impl Tracker {
         self.map
             .covisible(point_ids, id)
             .into_iter()
-            .filter(|&(kf, n)| n >= min_shared && kf < id && odometry.is_none_or(|e| e.from != kf))
-            .map(|(kf, _)| Edge {
-                from: kf,
-                to: id,
-                relative: self.keyframes[kf].pose.inverse() * pose,
-                is_loop: false,
+            .filter(|&(kf, n)| n >= min_shared && odometry.is_none_or(|e| e.from != kf))
+            .filter_map(|(kf, _)| {
+                Some(Edge {
+                    from: kf,
+                    to: id,
+                    relative: self.keyframes.get(kf)?.pose.inverse() * pose,
+                    is_loop: false,
+                })
             })
             .collect()
     }
