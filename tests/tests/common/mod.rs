@@ -90,12 +90,24 @@ pub fn token_file(dir: &Path) -> PathBuf {
     p
 }
 
-/// A loopback port nothing listens on now.
+/// Ports this test binary has handed out. The OS may give a port just released to two
+/// tests running side by side; the second cloud then fails to bind while its test
+/// talks to the first one's (seen in CI: two `limits.rs` tests on one cloud).
+static HANDED_OUT: std::sync::Mutex<std::collections::BTreeSet<u16>> =
+    std::sync::Mutex::new(std::collections::BTreeSet::new());
+
+/// A loopback port nothing listens on now, and no other test of this binary was given.
 pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("free port")
-        .port()
+    loop {
+        let port = TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("free port")
+            .port();
+        let mut given = HANDED_OUT.lock().unwrap_or_else(|e| e.into_inner());
+        if given.insert(port) {
+            return port;
+        }
+    }
 }
 
 pub struct Cloud {
@@ -146,14 +158,21 @@ impl Cloud {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("start semlink-cloud");
-        let cloud = Self {
+        let mut cloud = Self {
             child,
             addr,
             out,
             scheme,
         };
         let deadline = Instant::now() + Duration::from_secs(20);
-        while !up(&cloud) {
+        loop {
+            // A cloud that exited (e.g. its port taken) must not pass for the one answering.
+            if let Ok(Some(status)) = cloud.child.try_wait() {
+                panic!("semlink-cloud on {} exited: {status}", cloud.addr);
+            }
+            if up(&cloud) {
+                break;
+            }
             assert!(Instant::now() < deadline, "semlink-cloud did not come up");
             std::thread::sleep(Duration::from_millis(50));
         }
