@@ -107,10 +107,16 @@ fn method_name(model: &CodecModel, main: bool) -> String {
         (CodecKind::VqVae, _) => "vq-vae",
         (CodecKind::DeepJscc, _) => "deep-jscc",
     };
-    if main {
+    // A distilled narrower encoder is never the family's name-giver.
+    let fast = if c.encoder_widths.is_some() {
+        "-fast"
+    } else {
+        ""
+    };
+    if main && fast.is_empty() {
         base.to_string()
     } else {
-        format!("{base}-d{}-k{}", c.downsample, c.codebook_size)
+        format!("{base}{fast}-d{}-k{}", c.downsample, c.codebook_size)
     }
 }
 
@@ -210,7 +216,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         let c = model.details.config;
         // The first model of each family (16x, K 256 first when sorted) names the family.
         let base = method_name(&model, true);
-        let main = c.downsample == 16 && seen.insert(base);
+        let main = c.downsample == 16 && c.encoder_widths.is_none() && seen.insert(base);
         let onnx = match c.kind {
             CodecKind::DeepJscc => None,
             _ => Some(std::fs::read(d.join(ENCODER_FILE)).map_err(internal)?),

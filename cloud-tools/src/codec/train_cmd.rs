@@ -5,6 +5,7 @@
 
 use std::path::PathBuf;
 
+use semlink_nn::codec::distill::Teacher;
 use semlink_nn::codec::images::{image_files, ImageSet};
 use semlink_nn::codec::train::{evaluate, train, CodecTrainConfig};
 use semlink_nn::codec::{CodecConfig, CodecKind, CodecNet};
@@ -45,6 +46,12 @@ pub struct TrainCodecArgs {
     /// Channels after conv1, conv2, the first residual block.
     #[arg(long, value_delimiter = ',', default_values_t = [16, 32, 64])]
     pub widths: Vec<i64>,
+    /// The edge encoder's widths when narrower than the decoder's (`--widths`).
+    #[arg(long, value_delimiter = ',')]
+    pub encoder_widths: Option<Vec<i64>>,
+    /// conv1's kernel, 3 or 5 (3: a cheaper edge encoder).
+    #[arg(long, default_value_t = 5)]
+    pub stem_kernel: i64,
     /// Real channel symbols per code position (analog path).
     #[arg(long, default_value_t = 8)]
     pub channel_symbols: i64,
@@ -64,6 +71,14 @@ pub struct TrainCodecArgs {
     /// `--init models/codec/<id> --data OUT/<robot>/run-*`.
     #[arg(long, conflicts_with = "resume")]
     pub init: Option<PathBuf>,
+    /// A smaller edge encoder for this model directory's codec: its architecture
+    /// with `--encoder-widths` and `--stem-kernel` (the other architecture flags
+    /// are ignored), every variable the two share starts from this model, and the
+    /// encoder first learns this model's embeddings for `--distill-iterations`.
+    #[arg(long, conflicts_with = "init")]
+    pub distill_from: Option<PathBuf>,
+    #[arg(long, default_value_t = 2000, requires = "distill_from")]
+    pub distill_iterations: usize,
     /// libtorch threads (1 is faster than 2 on these machines).
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
@@ -132,16 +147,33 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         .as_deref()
         .map(semlink_cloud::codec::model_dir::CodecModel::load)
         .transpose()?;
-    let model = match &init {
-        Some(m) => m.details.config,
-        None => CodecConfig {
+    let teacher = args
+        .distill_from
+        .as_deref()
+        .map(semlink_cloud::codec::model_dir::CodecModel::load)
+        .transpose()?;
+    let encoder_widths = match args.encoder_widths.as_deref() {
+        None => None,
+        Some(&[a, b, c]) => Some([a, b, c]),
+        Some(_) => return Err(internal("--encoder-widths takes three numbers".into())),
+    };
+    let model = match (&init, &teacher) {
+        (Some(m), _) => m.details.config,
+        (None, Some(t)) => CodecConfig {
+            encoder_widths,
+            stem_kernel: args.stem_kernel,
+            ..t.details.config
+        },
+        (None, None) => CodecConfig {
             kind: args.kind,
             widths: [w1, w2, w3],
+            encoder_widths,
             code_dim: args.code_dim,
             codebook_size: args.codebook_size,
             downsample: args.downsample,
             channel_symbols: args.channel_symbols,
             attention: !args.no_attention,
+            stem_kernel: args.stem_kernel,
         },
     };
     model.validate().map_err(internal)?;
@@ -182,6 +214,11 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
         learning_rate: args.learning_rate,
         eval_every: (args.iterations / 12).max(1),
         init_weights: init.as_ref().map(|m| m.dir.join(&m.details.weights_file)),
+        teacher: teacher.as_ref().map(|m| Teacher {
+            model: m.details.config,
+            weights: m.dir.join(&m.details.weights_file),
+            iterations: args.distill_iterations.min(args.iterations),
+        }),
         ..CodecTrainConfig::default()
     };
     let started = std::time::Instant::now();
@@ -232,6 +269,8 @@ pub fn train_codec(args: &TrainCodecArgs, progress: bool) -> CloudResult<TrainCo
             "seconds": seconds,
             "final_loss": curve.last().map(|p| p.loss),
             "init_model": init.as_ref().map(|m| m.manifest.model_id.clone()),
+            "distilled_from": teacher.as_ref().map(|m| m.manifest.model_id.clone()),
+            "distill_iterations": cfg.teacher.as_ref().map(|t| t.iterations),
         }),
     );
     extra.insert(

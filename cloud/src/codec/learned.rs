@@ -299,14 +299,20 @@ impl ColorCodec for LearnedColorDecoder {
     }
 }
 
-/// Whether the manifest in `dir` describes the semantic codec with SNR attention.
+/// Whether the manifest in `dir` describes the semantic codec with SNR attention
+/// and the encoder its decoder was trained with (a distilled fast encoder is
+/// only used when named).
 fn is_semantic_with_attention(dir: &Path) -> bool {
     let Ok(manifest) = ModelManifest::load(&dir.join(MANIFEST_FILE)) else {
         return false;
     };
     serde_json::to_value(&manifest.details)
         .and_then(serde_json::from_value::<CodecDetails>)
-        .is_ok_and(|d| d.config.kind == CodecKind::Semantic && d.config.attention)
+        .is_ok_and(|d| {
+            d.config.kind == CodecKind::Semantic
+                && d.config.attention
+                && d.config.encoder_widths.is_none()
+        })
 }
 
 /// The first model directory under `root`, by name, whose manifest is the semantic codec

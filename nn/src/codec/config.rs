@@ -19,8 +19,13 @@ pub enum CodecKind {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CodecConfig {
     pub kind: CodecKind,
-    /// Channels after conv1, conv2 and the first residual block.
+    /// Channels after conv1, conv2 and the first residual block (the decoder
+    /// mirrors them).
     pub widths: [i64; 3],
+    /// The edge encoder's own widths, when narrower than the decoder's (a fast
+    /// encoder distilled for a trained decoder, [`super::distill`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder_widths: Option<[i64; 3]>,
     /// D: the embedding (and codebook vector) size.
     pub code_dim: i64,
     /// K: codebook vectors.
@@ -31,6 +36,14 @@ pub struct CodecConfig {
     pub channel_symbols: i64,
     /// SNR attention on both ends (off for the ablation).
     pub attention: bool,
+    /// conv1's kernel: 5, or 3 for an edge encoder a third cheaper in its most
+    /// expensive layer (models from before it existed have 5).
+    #[serde(default = "default_stem_kernel")]
+    pub stem_kernel: i64,
+}
+
+fn default_stem_kernel() -> i64 {
+    5
 }
 
 impl CodecConfig {
@@ -38,16 +51,22 @@ impl CodecConfig {
         Self {
             kind: CodecKind::Semantic,
             widths: [32, 64, 96],
+            encoder_widths: None,
             code_dim: 64,
             codebook_size: 256,
             downsample: 16,
             channel_symbols: 8,
             attention: true,
+            stem_kernel: 5,
         }
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        if self.widths.iter().any(|&w| !(1..=1024).contains(&w))
+        if self
+            .widths
+            .iter()
+            .chain(self.encoder_widths.iter().flatten())
+            .any(|&w| !(1..=1024).contains(&w))
             || !(1..=1024).contains(&self.code_dim)
         {
             return Err("widths and code_dim must be in 1..=1024".into());
@@ -58,10 +77,18 @@ impl CodecConfig {
         if !matches!(self.downsample, 8 | 16) {
             return Err("downsample must be 8 or 16".into());
         }
+        if !matches!(self.stem_kernel, 3 | 5) {
+            return Err("stem_kernel must be 3 or 5".into());
+        }
         if !(1..=256).contains(&self.channel_symbols) {
             return Err("channel_symbols must be in 1..=256".into());
         }
         Ok(())
+    }
+
+    /// The edge encoder's widths: its own, or the decoder's mirror.
+    pub fn encoder_widths(&self) -> [i64; 3] {
+        self.encoder_widths.unwrap_or(self.widths)
     }
 
     /// Bits per code index: ceil(log2 K).

@@ -7,6 +7,7 @@ pub mod blocks;
 pub mod channel;
 pub mod config;
 pub mod deepjscc;
+pub mod distill;
 pub mod images;
 pub mod model;
 pub mod net;

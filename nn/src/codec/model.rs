@@ -26,9 +26,9 @@ pub struct SemanticEncoder {
 
 impl SemanticEncoder {
     pub fn new(p: nn::Path, cfg: &CodecConfig) -> Self {
-        let [c1, c2, c3] = cfg.widths;
+        let [c1, c2, c3] = cfg.encoder_widths();
         Self {
-            conv1: ConvBn::new(&p / "conv1", 3, c1, 5, 2),
+            conv1: ConvBn::new(&p / "conv1", 3, c1, cfg.stem_kernel, 2),
             conv2: ConvBn::new(&p / "conv2", c1, c2, 3, 2),
             res1: ResidualDown::new(&p / "res1", c2, c3, 2, true),
             // No ReLU at the end: embeddings are signed, like the codebook.
@@ -184,10 +184,15 @@ impl SemanticCodec {
         }
     }
 
+    /// The encoder's embeddings `[B, D, h, w]`, before SNR attention.
+    pub fn embed(&self, image: &Tensor, train: bool) -> Tensor {
+        let x = (image - INPUT_MEAN as f64) / INPUT_STD as f64;
+        self.encoder.forward_t(&x, train)
+    }
+
     /// Edge half: image `[B, 3, H, W]` in [0, 1] → quantized code.
     pub fn encode(&self, image: &Tensor, snr_db: &Tensor, train: bool) -> Quantized {
-        let x = (image - INPUT_MEAN as f64) / INPUT_STD as f64;
-        let mut z = self.encoder.forward_t(&x, train);
+        let mut z = self.embed(image, train);
         if let Some(a) = &self.edge_attention {
             z = a.forward(&z, snr_db);
         }

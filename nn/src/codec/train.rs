@@ -1,6 +1,7 @@
 //! Training a codec: random crops (with flips) of the training images, a random SNR in
 //! 0–20 dB per batch, MSE + commitment loss, Adam with a cosine schedule; held-out PSNR,
-//! codebook use, curves (CSV + PNG) and resumable checkpoints.
+//! codebook use, curves (CSV + PNG) and resumable checkpoints. With a teacher, the
+//! first iterations distil its encoder instead ([`super::distill`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -11,6 +12,7 @@ use tch::nn::OptimizerConfig;
 use tch::{Device, Kind, Tensor};
 
 use super::config::CodecConfig;
+use super::distill::{check_compatible, LoadedTeacher, Teacher};
 use super::images::ImageSet;
 use super::model::Path as ChannelPath;
 use super::net::{psnr_db, CodecNet};
@@ -32,6 +34,9 @@ pub struct CodecTrainConfig {
     /// Start from these weights (a model's `weights.safetensors`, of the same
     /// architecture) instead of random ones: fine-tuning to a scene.
     pub init_weights: Option<std::path::PathBuf>,
+    /// Distil the encoder from this model first (see [`super::distill`]).
+    #[serde(default)]
+    pub teacher: Option<Teacher>,
 }
 
 impl Default for CodecTrainConfig {
@@ -47,6 +52,7 @@ impl Default for CodecTrainConfig {
             eval_every: 250,
             seed: 1,
             init_weights: None,
+            teacher: None,
         }
     }
 }
@@ -145,6 +151,18 @@ pub fn train(
         vs.load(init).map_err(|e| NnError::torch(init, e))?;
         tracing::info!("starting from {}", init.display());
     }
+    let teacher = match &cfg.teacher {
+        Some(t) => {
+            check_compatible(&t.model, &cfg.model)?;
+            let loaded = LoadedTeacher::load(t)?;
+            if !resume {
+                let (copied, fresh) = loaded.copy_shared(&vs);
+                tracing::info!(copied, fresh, "variables taken from the teacher");
+            }
+            Some(loaded)
+        }
+        None => None,
+    };
     let mut opt = tch::nn::Adam::default().build(&vs, cfg.learning_rate)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed.wrapping_add(start as u64));
     let mut csv = open_curve_csv(
@@ -170,20 +188,37 @@ pub fn train(
             .map(|_| rng.random_range(cfg.snr_range_db[0]..=cfg.snr_range_db[1]) as f32)
             .collect();
         let snr_t = Tensor::from_slice(&snrs);
-        let r = net.reconstruct(&x, &snr_t, CodecNet::training_path(&cfg.model, it), true);
-        let mse = (&r.image - &x).square().mean(Kind::Float);
-        let loss = match &r.commitment {
-            Some(c) => &mse + c * cfg.commitment_weight,
-            None => mse.shallow_clone(),
+        let (loss, mse) = match teacher.as_ref().filter(|t| it < t.iterations) {
+            // Embedding matching: the PSNR column waits for end-to-end training.
+            Some(t) => (t.loss(&net, &x)?, None),
+            None => {
+                let path = CodecNet::training_path(&cfg.model, it);
+                let r = net.reconstruct(&x, &snr_t, path, true);
+                let mse = (&r.image - &x).square().mean(Kind::Float);
+                let loss = match &r.commitment {
+                    Some(c) => &mse + c * cfg.commitment_weight,
+                    None => mse.shallow_clone(),
+                };
+                (loss, Some(mse.double_value(&[])))
+            }
         };
         opt.backward_step(&loss);
         let l = loss.double_value(&[]);
-        let p = 10.0 * (1.0 / mse.double_value(&[]).max(1e-12)).log10();
+        let p = mse.map_or(f64::NAN, |m| 10.0 * (1.0 / m.max(1e-12)).log10());
         let ema = |a: Option<f64>, v: f64| Some(a.map_or(v, |a| 0.95 * a + 0.05 * v));
+        let distilling = mse.is_none();
+        if Some(it) == teacher.as_ref().map(|t| t.iterations) {
+            // Another loss from here: its average starts again.
+            loss_avg = None;
+        }
         loss_avg = ema(loss_avg, l);
-        psnr_avg = ema(psnr_avg, p);
+        psnr_avg = if distilling { None } else { ema(psnr_avg, p) };
         let (la, pa) = (loss_avg.unwrap_or(l), psnr_avg.unwrap_or(p));
-        progress.set_message(format!("loss {la:.4}, PSNR {pa:.2} dB"));
+        progress.set_message(if distilling {
+            format!("distilling the encoder: embedding MSE {la:.4}")
+        } else {
+            format!("loss {la:.4}, PSNR {pa:.2} dB")
+        });
         progress.inc(1);
         let done = it + 1;
         let evaluate_now = done % cfg.eval_every == 0 || done == cfg.iterations;
@@ -231,14 +266,17 @@ fn plot_curves(out: &Path, curve: &[CodecCurvePoint]) -> NnResult<()> {
     let series = |f: &dyn Fn(&CodecCurvePoint) -> Option<f64>| -> Vec<(f64, f64)> {
         curve
             .iter()
-            .filter_map(|p| f(p).map(|v| (p.iteration as f64, v)))
+            .filter_map(|p| {
+                f(p).filter(|v| v.is_finite())
+                    .map(|v| (p.iteration as f64, v))
+            })
             .collect()
     };
     line_plot(
         &out.join("loss.png"),
         "codec training loss",
         "iteration",
-        "MSE + commitment",
+        "MSE + commitment (embedding MSE while distilling)",
         &[Series::new("train (EMA)", series(&|p| Some(p.loss)))],
     )?;
     line_plot(
@@ -254,11 +292,11 @@ fn plot_curves(out: &Path, curve: &[CodecCurvePoint]) -> NnResult<()> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::codec::CodecKind;
 
-    fn tiny_set() -> ImageSet {
+    pub(crate) fn tiny_set() -> ImageSet {
         // Smooth gradients with a few edges: learnable in a few steps.
         let images = (0..4)
             .map(|i| {
@@ -278,16 +316,18 @@ mod tests {
         }
     }
 
-    fn tiny(kind: CodecKind) -> CodecTrainConfig {
+    pub(crate) fn tiny(kind: CodecKind) -> CodecTrainConfig {
         CodecTrainConfig {
             model: CodecConfig {
                 kind,
                 widths: [8, 8, 16],
+                encoder_widths: None,
                 code_dim: 8,
                 codebook_size: 16,
                 downsample: 16,
                 channel_symbols: 4,
                 attention: true,
+                stem_kernel: 3,
             },
             iterations: 30,
             batch: 4,

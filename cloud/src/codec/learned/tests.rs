@@ -15,11 +15,13 @@ fn config(kind: CodecKind, codebook_size: i64, attention: bool) -> CodecConfig {
     CodecConfig {
         kind,
         widths: [8, 12, 16],
+        encoder_widths: None,
         code_dim: 16,
         codebook_size,
         downsample: 16,
         channel_symbols: 4,
         attention,
+        stem_kernel: 5,
     }
 }
 
@@ -173,6 +175,13 @@ fn default_model_is_the_first_semantic_one_with_attention() {
     assert!(err.to_string().contains("--codec-model"), "{err}");
     model_dir(tmp.path(), config(CodecKind::VqVae, 64, true), b"a");
     model_dir(tmp.path(), config(CodecKind::Semantic, 64, false), b"b");
+    assert!(default_model_dir(tmp.path()).is_err());
+    // A distilled fast encoder is used only when named, wherever it sorts.
+    let fast = CodecConfig {
+        encoder_widths: Some([4, 8, 8]),
+        ..config(CodecKind::Semantic, 64, true)
+    };
+    model_dir(tmp.path(), fast, b"f");
     assert!(default_model_dir(tmp.path()).is_err());
     let (want, _) = model_dir(tmp.path(), config(CodecKind::Semantic, 64, true), b"c");
     assert_eq!(default_model_dir(tmp.path()).unwrap(), want);
