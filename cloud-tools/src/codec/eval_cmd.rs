@@ -251,7 +251,10 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     let mut psnr_vs_snr: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
     let mut ssim_vs_snr: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
     let mut curves: Vec<(String, ChannelPath, Option<&Method>)> = Vec::new();
-    for m in methods.iter().filter(|m| !m.name.contains("-d")) {
+    // The families' heads, and any distilled fast encoder (same decoder, its own curve).
+    let on_curves =
+        |m: &&Method| !m.name.contains("-d") || m.model.details.config.encoder_widths.is_some();
+    for m in methods.iter().filter(on_curves) {
         for &p in CodecNet::paths(&m.model.details.config) {
             let label = match (m.model.details.config.kind, p) {
                 (CodecKind::Semantic, ChannelPath::Digital) => format!("{}-digital", m.name),
