@@ -97,6 +97,42 @@ fn check_proto(proto: &pb::ModelProto) -> EncoderResult<usize> {
     Ok(k)
 }
 
+/// A first convolution without padding and with a stride (a patch stem)
+/// would drop a frame's last partial patches, and the grid would no longer be
+/// the one the cloud expects: such a model takes only frames whose sides are
+/// multiples of its stride.
+fn check_patch_stem(proto: &pb::ModelProto, width: usize, height: usize) -> EncoderResult<()> {
+    let Some(first) = proto
+        .graph
+        .iter()
+        .flat_map(|g| &g.node)
+        .find(|n| n.op_type == "Conv")
+    else {
+        return Ok(());
+    };
+    let ints = |name: &str| {
+        first
+            .attribute
+            .iter()
+            .find(|a| a.name == name)
+            .map(|a| a.ints.clone())
+            .unwrap_or_default()
+    };
+    let unpadded = ints("pads").iter().all(|&p| p == 0);
+    let stride = ints("strides").iter().copied().max().unwrap_or(1);
+    let stride = usize::try_from(stride).unwrap_or(1);
+    if unpadded && stride > 1 && (!width.is_multiple_of(stride) || !height.is_multiple_of(stride)) {
+        return Err(EncoderError::FrameSize {
+            width,
+            height,
+            why: format!(
+                "this model's first layer reads {stride}x{stride} patches, so both sides must be multiples of {stride}"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// The input outlet named `name`.
 fn input_index(model: &InferenceModel, name: &str) -> EncoderResult<usize> {
     let outlets = model
@@ -169,6 +205,7 @@ impl OnnxEncoder {
                 why: "no pixels".into(),
             });
         }
+        check_patch_stem(&proto, width, height)?;
         let model = plan_for(&proto, width, height)?;
         let fact = model
             .output_fact(0)

@@ -15,6 +15,9 @@ pub struct SyntheticSpec {
     pub residuals: Vec<usize>,
     pub codebook_size: usize,
     pub attention: bool,
+    /// The first conv reads its own `kernel`x`kernel` patch (stride = kernel,
+    /// no padding) and the second keeps the size (stride 1).
+    pub patch_stem: bool,
 }
 
 impl SyntheticSpec {
@@ -26,6 +29,16 @@ impl SyntheticSpec {
             residuals: vec![16, 16],
             codebook_size: 64,
             attention,
+            patch_stem: false,
+        }
+    }
+
+    /// [`small`](Self::small) with a 4x4 stride-4 patch stem and a 1x1 second conv.
+    pub fn small_patch(attention: bool) -> Self {
+        Self {
+            convs: vec![(8, 4), (12, 1)],
+            patch_stem: true,
+            ..Self::small(attention)
         }
     }
 
@@ -36,6 +49,7 @@ impl SyntheticSpec {
             residuals: vec![96, 64],
             codebook_size: 256,
             attention,
+            patch_stem: false,
         }
     }
 }
@@ -90,11 +104,17 @@ pub fn synthetic(spec: &SyntheticSpec, seed: u64) -> EdgeEncoderWeights {
     let mut rng = SplitMix(seed);
     let mut layers = Vec::new();
     let mut ch = 3;
-    for &(out, k) in &spec.convs {
-        layers.push(EncoderLayer::Conv {
-            conv: conv(&mut rng, ch, out, k, 2, 1.0),
-            relu: true,
-        });
+    for (i, &(out, k)) in spec.convs.iter().enumerate() {
+        let conv = match (spec.patch_stem, i) {
+            (true, 0) => ConvWeights {
+                stride: k,
+                padding: 0,
+                ..conv(&mut rng, ch, out, k, k, 1.0)
+            },
+            (true, _) => conv(&mut rng, ch, out, k, 1, 1.0),
+            (false, _) => conv(&mut rng, ch, out, k, 2, 1.0),
+        };
+        layers.push(EncoderLayer::Conv { conv, relu: true });
         ch = out;
     }
     for (i, &out) in spec.residuals.iter().enumerate() {

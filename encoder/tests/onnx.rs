@@ -12,8 +12,8 @@ const H: usize = 48;
 
 /// Runs `images` random frames through tract and the reference; returns
 /// (cells compared, cells equal, distinct indices seen).
-fn compare(attention: bool, seed: u64, images: u64) -> (usize, usize, usize) {
-    let weights = synthetic(&SyntheticSpec::small(attention), seed);
+fn compare(spec: &SyntheticSpec, seed: u64, images: u64) -> (usize, usize, usize) {
+    let weights = synthetic(spec, seed);
     let onnx = semlink_encoder::to_onnx(&weights).expect("export");
     let enc = OnnxEncoder::from_bytes(&onnx, W, H).expect("load");
     assert_eq!(enc.grid_size(), (4, 3));
@@ -56,10 +56,16 @@ fn compare(attention: bool, seed: u64, images: u64) -> (usize, usize, usize) {
 fn tract_matches_the_reference_with_and_without_attention() {
     let mut total = 0;
     let mut equal = 0;
-    for (attention, seed) in [(false, 11), (true, 12), (true, 13)] {
-        let (t, e, distinct) = compare(attention, seed, 16);
+    for (spec, seed) in [
+        (SyntheticSpec::small(false), 11),
+        (SyntheticSpec::small(true), 12),
+        (SyntheticSpec::small(true), 13),
+        (SyntheticSpec::small_patch(true), 14),
+    ] {
+        let (t, e, distinct) = compare(&spec, seed, 16);
         eprintln!(
-            "attention {attention}, seed {seed}: {e}/{t} equal, {distinct} distinct codewords"
+            "attention {}, patch stem {}, seed {seed}: {e}/{t} equal, {distinct} distinct codewords",
+            spec.attention, spec.patch_stem
         );
         assert!(
             distinct >= 8,
@@ -71,6 +77,33 @@ fn tract_matches_the_reference_with_and_without_attention() {
     assert!(
         equal as f64 >= 0.999 * total as f64,
         "{equal} of {total} indices equal"
+    );
+}
+
+/// A patch stem would drop a frame's last partial patches: the encoder
+/// refuses such a frame size when loaded, naming the multiple it needs.
+#[test]
+fn a_patch_stem_takes_only_sides_that_are_multiples_of_its_patch() {
+    let onnx = semlink_encoder::to_onnx(&synthetic(&SyntheticSpec::small_patch(false), 4))
+        .expect("export");
+    for (w, h) in [(66, 48), (64, 50)] {
+        let err = OnnxEncoder::from_bytes(&onnx, w, h).expect_err("not a multiple of 4");
+        assert!(
+            matches!(err, EncoderError::FrameSize { .. })
+                && err.to_string().contains("multiples of 4"),
+            "{err}"
+        );
+    }
+    let enc = OnnxEncoder::from_bytes(&onnx, 80, 48).expect("multiples of 4");
+    assert_eq!(enc.grid_size(), (5, 3));
+    // The strided stems pad, so any size loads.
+    let strided =
+        semlink_encoder::to_onnx(&synthetic(&SyntheticSpec::small(false), 4)).expect("export");
+    assert_eq!(
+        OnnxEncoder::from_bytes(&strided, 66, 50)
+            .expect("any size")
+            .grid_size(),
+        (5, 4)
     );
 }
 

@@ -49,7 +49,8 @@ pub struct TrainCodecArgs {
     /// The edge encoder's widths when narrower than the decoder's (`--widths`).
     #[arg(long, value_delimiter = ',')]
     pub encoder_widths: Option<Vec<i64>>,
-    /// conv1's kernel, 3 or 5 (3: a cheaper edge encoder).
+    /// conv1's kernel, 3 or 5 (3: a cheaper edge encoder); 4: a 4x4 stride-4
+    /// patch stem with a 1x1 conv2, the cheapest edge encoder.
     #[arg(long, default_value_t = 5)]
     pub stem_kernel: i64,
     /// Real channel symbols per code position (analog path).

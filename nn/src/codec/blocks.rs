@@ -30,6 +30,23 @@ impl ConvBn {
         }
     }
 
+    /// A `k`x`k` stride-`k` convolution without padding: each output reads
+    /// its own patch of the input, so the layer is one matrix product.
+    pub fn patch(p: nn::Path, c_in: i64, c_out: i64, k: i64) -> Self {
+        let cfg = nn::ConvConfig {
+            stride: k,
+            padding: 0,
+            bias: false,
+            ..Default::default()
+        };
+        Self {
+            conv: nn::conv2d(&p / "conv", c_in, c_out, k, cfg),
+            bn: nn::batch_norm2d(&p / "bn", c_out, Default::default()),
+            stride: k,
+            padding: 0,
+        }
+    }
+
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
         self.bn.forward_t(&x.apply(&self.conv), train)
     }

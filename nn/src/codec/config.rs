@@ -37,10 +37,17 @@ pub struct CodecConfig {
     /// SNR attention on both ends (off for the ablation).
     pub attention: bool,
     /// conv1's kernel: 5, or 3 for an edge encoder a third cheaper in its most
-    /// expensive layer (models from before it existed have 5).
+    /// expensive layer (models from before it existed have 5); both stride 2,
+    /// then conv2 is 3x3 stride 2. [`PATCH_STEM`] instead: conv1 is a 4x4
+    /// stride-4 patch embedding and conv2 a 1x1 — the full-resolution layers
+    /// become plain matrix products (a frame's sides must then be multiples
+    /// of 4 on the edge).
     #[serde(default = "default_stem_kernel")]
     pub stem_kernel: i64,
 }
+
+/// The `stem_kernel` of a patch stem: conv1 reads 4x4 patches, stride 4.
+pub const PATCH_STEM: i64 = 4;
 
 fn default_stem_kernel() -> i64 {
     5
@@ -77,13 +84,20 @@ impl CodecConfig {
         if !matches!(self.downsample, 8 | 16) {
             return Err("downsample must be 8 or 16".into());
         }
-        if !matches!(self.stem_kernel, 3 | 5) {
-            return Err("stem_kernel must be 3 or 5".into());
+        if !matches!(self.stem_kernel, 3 | PATCH_STEM | 5) {
+            return Err(format!(
+                "stem_kernel must be 3, 5 or {PATCH_STEM} (a patch stem)"
+            ));
         }
         if !(1..=256).contains(&self.channel_symbols) {
             return Err("channel_symbols must be in 1..=256".into());
         }
         Ok(())
+    }
+
+    /// Whether conv1 is a 4x4 stride-4 patch embedding ([`PATCH_STEM`]).
+    pub fn patch_stem(&self) -> bool {
+        self.stem_kernel == PATCH_STEM
     }
 
     /// The edge encoder's widths: its own, or the decoder's mirror.

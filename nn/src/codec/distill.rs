@@ -43,6 +43,10 @@ pub fn check_compatible(teacher: &CodecConfig, student: &CodecConfig) -> NnResul
     Ok(())
 }
 
+fn no_vq_encoder() -> NnError {
+    NnError::Data("Deep-JSCC has no VQ encoder to distil".into())
+}
+
 /// The teacher, loaded, in inference mode.
 pub struct LoadedTeacher {
     vs: tch::nn::VarStore,
@@ -54,9 +58,7 @@ impl LoadedTeacher {
     pub fn load(t: &Teacher) -> NnResult<Self> {
         let mut vs = tch::nn::VarStore::new(Device::Cpu);
         let CodecNet::Vq(net) = CodecNet::new(&vs.root(), t.model) else {
-            return Err(NnError::Data(
-                "Deep-JSCC has no VQ encoder to distil".into(),
-            ));
+            return Err(no_vq_encoder());
         };
         vs.load(&t.weights)
             .map_err(|e| NnError::torch(&t.weights, e))?;
@@ -91,9 +93,7 @@ impl LoadedTeacher {
     /// teacher's on the same images, before SNR attention.
     pub fn loss(&self, student: &CodecNet, image: &Tensor) -> NnResult<Tensor> {
         let CodecNet::Vq(s) = student else {
-            return Err(NnError::Data(
-                "Deep-JSCC has no VQ encoder to distil".into(),
-            ));
+            return Err(no_vq_encoder());
         };
         let target = tch::no_grad(|| self.net.embed(image, false));
         Ok((s.embed(image, true) - target).square().mean(Kind::Float))

@@ -6,7 +6,7 @@ use tch::{Kind, Tensor};
 
 use super::blocks::{ConvBn, ConvTBn, ResidualDown, ResidualUp};
 use super::channel::{awgn, bpsk_ber_tensor, flip_index_bits, normalize_power};
-use super::config::{CodecConfig, CodecKind};
+use super::config::{CodecConfig, CodecKind, PATCH_STEM};
 use super::quantizer::{Quantized, VectorQuantizer};
 
 /// The network sees `(x − 0.5) / 0.5`.
@@ -27,9 +27,20 @@ pub struct SemanticEncoder {
 impl SemanticEncoder {
     pub fn new(p: nn::Path, cfg: &CodecConfig) -> Self {
         let [c1, c2, c3] = cfg.encoder_widths();
+        let (conv1, conv2) = if cfg.patch_stem() {
+            (
+                ConvBn::patch(&p / "conv1", 3, c1, PATCH_STEM),
+                ConvBn::new(&p / "conv2", c1, c2, 1, 1),
+            )
+        } else {
+            (
+                ConvBn::new(&p / "conv1", 3, c1, cfg.stem_kernel, 2),
+                ConvBn::new(&p / "conv2", c1, c2, 3, 2),
+            )
+        };
         Self {
-            conv1: ConvBn::new(&p / "conv1", 3, c1, cfg.stem_kernel, 2),
-            conv2: ConvBn::new(&p / "conv2", c1, c2, 3, 2),
+            conv1,
+            conv2,
             res1: ResidualDown::new(&p / "res1", c2, c3, 2, true),
             // No ReLU at the end: embeddings are signed, like the codebook.
             res2: ResidualDown::new(
@@ -43,6 +54,18 @@ impl SemanticEncoder {
     }
 
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        // A patch stem reads whole patches: zeros (the mean colour, after
+        // normalization) fill the last ones, so the grid rounds up as two
+        // padded stride-2 layers' does.
+        let padded;
+        let x = if self.conv1.padding == 0 && self.conv1.stride > 1 {
+            let s = self.conv1.stride;
+            let (h, w) = (x.size()[2], x.size()[3]);
+            padded = x.constant_pad_nd([0, (s - w % s) % s, 0, (s - h % s) % s]);
+            &padded
+        } else {
+            x
+        };
         let h = self.conv1.forward_t(x, train).relu();
         let h = self.conv2.forward_t(&h, train).relu();
         let h = self.res1.forward_t(&h, train);
@@ -261,6 +284,35 @@ impl SemanticCodec {
             image,
             quantized,
             channel_loss,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::train::tests::tiny;
+
+    /// A patch stem reads frames whose sides are not multiples of 4 as the
+    /// strided stems do: the grid rounds up and the picture comes back whole.
+    #[test]
+    fn a_patch_stem_codes_any_frame_size_on_the_strided_grid() {
+        let cfg = CodecConfig {
+            stem_kernel: PATCH_STEM,
+            ..tiny(CodecKind::Semantic).model
+        };
+        cfg.validate().unwrap();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let net = SemanticCodec::new(&vs.root(), cfg);
+        assert_eq!(net.encoder.conv1.stride, 4);
+        for (w, h) in [(64, 48), (70, 50), (33, 17)] {
+            let image = Tensor::rand([1, 3, h, w], (Kind::Float, tch::Device::Cpu));
+            let out = tch::no_grad(|| {
+                net.forward(&image, &Tensor::from_slice(&[10f32]), Path::Digital, false)
+            });
+            let (gw, gh) = cfg.grid(w, h);
+            assert_eq!(out.quantized.indices.size(), [1, gh, gw], "{w}x{h}");
+            assert_eq!(out.image.size(), [1, 3, h, w], "{w}x{h}");
         }
     }
 }
