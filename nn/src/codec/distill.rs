@@ -121,19 +121,23 @@ mod tests {
             stem_kernel: 5,
             ..teacher_cfg.model
         };
+        // Long enough that the loss's running average (which starts at the
+        // first, largest losses) falls clear of the float noise between
+        // machines and thread counts: 30 iterations fell 18–25 %.
         let cfg = CodecTrainConfig {
             model: student,
-            iterations: 30,
-            eval_every: 10,
+            iterations: 60,
+            eval_every: 20,
             teacher: Some(Teacher {
                 model: teacher_cfg.model,
                 weights,
-                iterations: 30,
+                iterations: 60,
             }),
             ..tiny(CodecKind::Semantic)
         };
         let (vs, _, curve) = train(&set, &set, &cfg, dirs[1].path(), false, &bar).expect("student");
         let (first, last) = (curve[0].loss, curve[curve.len() - 1].loss);
+        eprintln!("embedding MSE {first} -> {last}: {:.3}", last / first);
         assert!(last < first * 0.8, "embedding MSE {first} -> {last}");
         // Only the encoder learns while distilling: the decoder is the teacher's.
         let (mine, theirs) = (vs.variables(), teacher_vs.variables());
