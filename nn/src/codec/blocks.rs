@@ -14,36 +14,29 @@ pub struct ConvBn {
 }
 
 impl ConvBn {
+    /// `k`x`k`, padded by `k / 2` on each side.
     pub fn new(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64) -> Self {
-        let padding = k / 2;
-        let cfg = nn::ConvConfig {
-            stride,
-            padding,
-            bias: false,
-            ..Default::default()
-        };
-        Self {
-            conv: nn::conv2d(&p / "conv", c_in, c_out, k, cfg),
-            bn: nn::batch_norm2d(&p / "bn", c_out, Default::default()),
-            stride,
-            padding,
-        }
+        Self::with_padding(p, c_in, c_out, k, stride, k / 2)
     }
 
     /// A `k`x`k` stride-`k` convolution without padding: each output reads
     /// its own patch of the input, so the layer is one matrix product.
     pub fn patch(p: nn::Path, c_in: i64, c_out: i64, k: i64) -> Self {
+        Self::with_padding(p, c_in, c_out, k, k, 0)
+    }
+
+    fn with_padding(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> Self {
         let cfg = nn::ConvConfig {
-            stride: k,
-            padding: 0,
+            stride,
+            padding,
             bias: false,
             ..Default::default()
         };
         Self {
             conv: nn::conv2d(&p / "conv", c_in, c_out, k, cfg),
             bn: nn::batch_norm2d(&p / "bn", c_out, Default::default()),
-            stride: k,
-            padding: 0,
+            stride,
+            padding,
         }
     }
 

@@ -123,7 +123,7 @@ mod tests {
         };
         // Long enough that the loss's running average (which starts at the
         // first, largest losses) falls clear of the float noise between
-        // machines and thread counts: 30 iterations fell 18–25 %.
+        // machines and thread counts: in 30 iterations it once fell only 18 %.
         let cfg = CodecTrainConfig {
             model: student,
             iterations: 60,
