@@ -143,6 +143,11 @@ enum Command {
         /// (ORB-SLAM's essential graph); 0: odometry and loop edges only.
         #[arg(long, default_value_t = TrackerConfig::default().covisibility_edge_min_shared)]
         covisibility_edges: usize,
+        /// Thumbnail similarity (-1..1) a loop candidate needs before it is verified
+        /// by PnP; the default 0 lets the thumbnail only rank them (0.6 before).
+        #[arg(long, default_value_t = TrackerConfig::default().loop_min_similarity,
+              value_parser = parse_similarity)]
+        loop_min_similarity: f32,
         /// Also refine every PnP pose by ICP on the depth images.
         #[arg(long)]
         icp_refine: bool,
@@ -229,6 +234,7 @@ fn main() -> Result<()> {
             plot,
             no_loop_closure,
             covisibility_edges,
+            loop_min_similarity,
             icp_refine,
             local_ba,
             keyframe_first,
@@ -250,6 +256,7 @@ fn main() -> Result<()> {
             let cfg = TrackerConfig {
                 loop_closure: !no_loop_closure,
                 covisibility_edge_min_shared: covisibility_edges,
+                loop_min_similarity,
                 icp_refine,
                 local_ba,
                 local_map_first: !keyframe_first,
@@ -465,4 +472,14 @@ fn run_tool(args: Vec<OsString>) -> Result<()> {
     }
     let err = std::process::Command::new(&tools).args(&args).exec();
     Err(err).with_context(|| format!("running {}", tools.display()))
+}
+
+/// A cosine similarity: a finite value in -1..=1.
+fn parse_similarity(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && (-1.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a similarity in -1..=1"))
+    }
 }

@@ -15,6 +15,9 @@ pub struct TrackerConfig {
     pub loop_min_inliers: usize,
     /// PnP inliers over descriptor matches a loop candidate needs.
     pub loop_min_inlier_ratio: f64,
+    /// Thumbnail similarity below which a candidate is not verified; 0: the
+    /// thumbnail only ranks the candidates and the geometric checks (inliers,
+    /// their ratio, a confirming keyframe, a plausible correction) decide.
     pub loop_min_similarity: f32,
     /// A loop must be seen again by one of the next keyframes, near the same
     /// old keyframe, before it is accepted...
@@ -70,9 +73,10 @@ impl Default for TrackerConfig {
             loop_min_gap: 15,
             loop_min_inliers: 60,
             loop_min_inlier_ratio: 0.4,
-            // Set on 7-Scenes redkitchen (never on the TUM test excerpt): at
-            // 0.85 its one revisit (frames 133/477) was missed, at 0.6 it closes.
-            loop_min_similarity: 0.6,
+            // At 0.6 (7-Scenes' one closed revisit, frames 133/477) two of its
+            // three revisits went unverified: their keyframes scored 0.44-0.59
+            // with PnP at 57-66 % inliers (README, "Loop candidates").
+            loop_min_similarity: 0.0,
             loop_consistency: true,
             loop_confident_inliers: 100,
             loop_max_correction_ratio: 0.5,

@@ -72,6 +72,9 @@ pub struct LoopCloser {
 /// this close to the first one's.
 const CONFIRM_WITHIN_KEYFRAMES: usize = 2;
 const CONFIRM_NEAR_KEYFRAMES: usize = 3;
+/// Candidates verified per keyframe, the most similar thumbnails first (each
+/// a PnP RANSAC, on loop closing's thread).
+const CANDIDATES_VERIFIED: usize = 3;
 
 impl LoopCloser {
     pub fn new(cfg: TrackerConfig) -> Self {
@@ -226,7 +229,7 @@ impl LoopCloser {
             .map(|(i, k)| (i, similarity(&new.thumbnail, &k.thumbnail)))
             .collect();
         candidates.sort_by(|a, b| b.1.total_cmp(&a.1));
-        for (cand, sim) in candidates.into_iter().take(3) {
+        for (cand, sim) in candidates.into_iter().take(CANDIDATES_VERIFIED) {
             if sim < self.cfg.loop_min_similarity {
                 break;
             }
