@@ -144,7 +144,8 @@ enum Command {
         #[arg(long, default_value_t = TrackerConfig::default().covisibility_edge_min_shared)]
         covisibility_edges: usize,
         /// Thumbnail similarity (-1..1) a loop candidate needs before it is verified
-        /// by PnP; the default 0 lets the thumbnail only rank them (0.6 before).
+        /// by PnP; at the default 0 the thumbnail mostly ranks them (0.6 missed two of
+        /// 7-Scenes' three revisits, see the README).
         #[arg(long, default_value_t = TrackerConfig::default().loop_min_similarity,
               value_parser = parse_similarity)]
         loop_min_similarity: f32,

@@ -15,9 +15,10 @@ pub struct TrackerConfig {
     pub loop_min_inliers: usize,
     /// PnP inliers over descriptor matches a loop candidate needs.
     pub loop_min_inlier_ratio: f64,
-    /// Thumbnail similarity below which a candidate is not verified; 0: the
-    /// thumbnail only ranks the candidates and the geometric checks (inliers,
-    /// their ratio, a confirming keyframe, a plausible correction) decide.
+    /// Thumbnail similarity below which a candidate is not verified; at 0 only
+    /// anti-correlated thumbnails are skipped: the thumbnail ranks the
+    /// candidates and the geometric checks (inliers, their ratio, a confirming
+    /// keyframe, a plausible correction) decide.
     pub loop_min_similarity: f32,
     /// A loop must be seen again by one of the next keyframes, near the same
     /// old keyframe, before it is accepted...
