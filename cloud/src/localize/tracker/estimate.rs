@@ -27,7 +27,7 @@ const MOTION_MODEL_JUMP: (f64, f64) = (0.10, 10.0);
 const LAST_FRAME_MIN_INFORMATION: f64 = 0.005;
 /// Farther keypoints count as mono in motion-only BA: their depth is too noisy
 /// for a stereo term (ORB-SLAM's `ThDepth`, 40 virtual baselines, 3.2 m).
-const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
+pub(super) const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
 
 impl Tracker {
     /// The frame's pose, its map-point matches, inliers and how it was found.

@@ -3,13 +3,16 @@
 //! [`LoopJob`]s, loop candidates are ranked by the thumbnail descriptor (at
 //! least `loop_min_gap` keyframes old), verified by PnP and refined by ICP,
 //! then every keyframe pose is optimized in its own copy of the pose graph
-//! and sent back as a [`LoopResult`].
+//! and sent back as a [`LoopResult`]. A keyframe the tracker hung from an old
+//! keyframe (after a revisit) is linked to the one before it as measured from
+//! their two views ([`keyframe_link`]), not as tracked.
 
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3};
 
 use super::estimate::pnp_verify;
+use super::keyframe_link::{self, View};
 use super::relocalize::similarity;
 use super::TrackerConfig;
 use crate::localize::camera::Camera;
@@ -33,6 +36,15 @@ pub struct LoopJob {
     /// Where the tracker placed it: the first keyframe's pose starts the chain
     /// (not the identity when the tracker was seeded, see `Tracker::seed`).
     pub(super) pose: Isometry3<f64>,
+}
+
+impl LoopJob {
+    fn view(&self) -> View<'_> {
+        View {
+            features: &self.features,
+            points: &self.points,
+        }
+    }
 }
 
 /// What the tracker sends: a new keyframe, or keyframe poses local BA refined.
@@ -140,10 +152,14 @@ impl LoopCloser {
         if let Some(e) = job.odometry {
             self.edges.push(e);
         }
+        let hung_from_another = job.odometry.is_some_and(|e| e.from + 1 != job.id);
         self.covisibility.append(&mut job.covisibility);
         self.poses.push(pose);
         self.keyframes.push(job);
         let id = self.keyframes.len() - 1;
+        if hung_from_another {
+            self.link_to_previous(id);
+        }
         let (from, relative, confident) = self.detect(id)?;
         if !self.plausible(from, id, &relative) {
             return None;
@@ -185,6 +201,51 @@ impl LoopCloser {
             from,
             to: id,
         })
+    }
+
+    /// Keyframe `id`, tracked against an older keyframe than the one before it,
+    /// gets an edge from the one before it measured from the two views
+    /// ([`keyframe_link`]), in place of the covisibility edge as tracked
+    /// between them where it had one. Measured on 7-Scenes at stride 1, four runs each by
+    /// turns: the edge as tracked was up to 7.7 cm off the measured one at the
+    /// keyframes that jumped onto a revisit's old points, and the largest step
+    /// off the ground truth's jumps went 4.35-5.32 → 3.34 cm raw, 3.54-6.31 →
+    /// 3.54-4.78 JPEG.
+    fn link_to_previous(&mut self, id: usize) {
+        let Some(previous) = id.checked_sub(1) else {
+            return;
+        };
+        let (old, new) = (&self.keyframes[previous], &self.keyframes[id]);
+        let Some(relative) = keyframe_link::measured_relative(
+            &new.camera,
+            &old.view(),
+            &new.view(),
+            self.cfg.loop_min_inliers,
+        ) else {
+            return;
+        };
+        // A measurement far from how the tracker saw the step is a wrong
+        // RANSAC model, not the tracker's jump: the bounds of a loop's correction.
+        let tracked = self.poses[previous].inverse() * self.poses[id];
+        let off = tracked.inverse() * relative;
+        if off.translation.vector.norm() > self.cfg.loop_max_correction_m
+            || off.rotation.angle().to_degrees() > self.cfg.loop_max_correction_deg
+        {
+            return;
+        }
+        tracing::debug!(
+            keyframe = id,
+            off_cm = off.translation.vector.norm() * 100.0,
+            "edge from the previous keyframe measured"
+        );
+        self.covisibility
+            .retain(|e| !(e.from == previous && e.to == id));
+        self.covisibility.push(Edge {
+            from: previous,
+            to: id,
+            relative,
+            is_loop: false,
+        });
     }
 
     /// A loop's correction must be one the path between its keyframes could
@@ -294,6 +355,74 @@ mod tests {
             }
         }
         c
+    }
+
+    #[test]
+    fn a_keyframe_hung_from_an_older_one_is_linked_to_the_one_before_as_measured() {
+        use super::keyframe_link::tests::{two_views, TwoViews};
+        let TwoViews {
+            camera,
+            features: [f0, f1],
+            points: [p0, p1],
+            newer_in_older: truth,
+        } = two_views(150, true);
+        let job =
+            |id, features: &Features, points: &[Option<Point3<f64>>], odometry, covisibility| {
+                LoopJob {
+                    id,
+                    camera: camera.clone(),
+                    features: features.clone(),
+                    points: points.to_vec(),
+                    surface: Arc::new(Surface {
+                        cols: 0,
+                        rows: 0,
+                        points: Vec::new(),
+                        normals: Vec::new(),
+                    }),
+                    thumbnail: Vec::new(),
+                    odometry,
+                    covisibility,
+                    pose: Isometry3::identity(),
+                }
+            };
+        let edge = |from, to, relative| Edge {
+            from,
+            to,
+            relative,
+            is_loop: false,
+        };
+        // Keyframe 2 is the second view, tracked against keyframe 0's points
+        // (a revisit's), which put it 4 cm off where keyframe 1 saw it.
+        let jumped = truth * Isometry3::translation(0.04, 0.0, 0.0);
+        let mut c = LoopCloser::new(TrackerConfig::default());
+        c.process(LoopInput::Keyframe(Box::new(job(
+            0,
+            &f0,
+            &p0,
+            None,
+            Vec::new(),
+        ))));
+        let still = edge(0, 1, Isometry3::identity());
+        c.process(LoopInput::Keyframe(Box::new(job(
+            1,
+            &f0,
+            &p0,
+            Some(still),
+            Vec::new(),
+        ))));
+        let (odometry, covisible) = (edge(0, 2, jumped), edge(1, 2, jumped));
+        let newer = job(2, &f1, &p1, Some(odometry), vec![covisible]);
+        c.process(LoopInput::Keyframe(Box::new(newer)));
+        let links: Vec<&Edge> = c
+            .covisibility
+            .iter()
+            .filter(|e| e.from == 1 && e.to == 2)
+            .collect();
+        assert_eq!(links.len(), 1, "the edge as tracked is replaced");
+        let d = truth.inverse() * links[0].relative;
+        assert!(d.translation.vector.norm() < 1e-3, "{d}");
+        // The odometry edge stays as tracked: the graph weighs the two.
+        assert!(c.edges.iter().any(|e| e.from == 0 && e.to == 2));
     }
 
     #[test]

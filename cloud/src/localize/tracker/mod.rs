@@ -31,6 +31,7 @@ use serde::Serialize;
 mod config;
 mod estimate;
 pub mod guided_match;
+mod keyframe_link;
 mod keyframes;
 pub mod local_ba;
 mod loop_closer;

@@ -1,0 +1,156 @@
+//! The pose of one keyframe in another's frame measured from the two views
+//! alone: PnP RANSAC on their descriptor matches, refined by motion-only BA
+//! with the newer keyframe's depth (the tracker's own refinement). It does not
+//! go through the map, so it holds where the map's two sides disagree.
+//!
+//! Loop closing links a keyframe to the one made before it this way when the
+//! tracker hung it from another (an old keyframe whose points it matched after
+//! a loop): the edge as tracked then carries the jump the tracker made onto
+//! the old points, and the pose graph would keep it.
+
+use nalgebra::{Isometry3, Point3};
+
+use super::estimate::{pnp_verify, STEREO_MAX_DEPTH_M};
+use super::pose_refine::{refine_pose, PoseObservation};
+use crate::localize::camera::{Camera, Pinhole};
+use crate::localize::descriptor_match::match_ratio;
+use crate::localize::features::Features;
+
+/// One keyframe's view: its ORB features (as detected) and a 3D point (its
+/// camera frame) per keypoint with depth.
+pub struct View<'a> {
+    pub features: &'a Features,
+    pub points: &'a [Option<Point3<f64>>],
+}
+
+/// Lowe's ratio of the descriptor matches, as PnP against a keyframe.
+const MATCH_RATIO: f32 = 0.8;
+
+/// The pose of `newer` in `older`'s camera frame, with at least
+/// `min_inliers` matches agreeing; `None` when the views share too little.
+pub fn measured_relative(
+    camera: &Camera,
+    older: &View,
+    newer: &View,
+    min_inliers: usize,
+) -> Option<Isometry3<f64>> {
+    let (newer_from_older, _, _) = pnp_verify(
+        camera,
+        older.features,
+        older.points,
+        newer.features,
+        &newer.features.keypoints,
+        min_inliers,
+    )?;
+    let cam = Pinhole::of(camera);
+    let observations: Vec<PoseObservation> =
+        match_ratio(&newer.features.bits, &older.features.bits, MATCH_RATIO)
+            .into_iter()
+            .filter_map(|(q, t)| {
+                let point = older.points.get(t).copied().flatten()?;
+                let px = camera.undistort_pixel(newer.features.keypoints.get(q)?);
+                Some(PoseObservation {
+                    point,
+                    u: px.x,
+                    v: px.y,
+                    right: newer
+                        .points
+                        .get(q)
+                        .copied()
+                        .flatten()
+                        .filter(|p| p.z < STEREO_MAX_DEPTH_M)
+                        .map(|p| cam.right(px.x, p.z)),
+                    level: newer.features.levels.get(q).copied().unwrap_or(0),
+                })
+            })
+            .collect();
+    let refined = refine_pose(&cam, newer_from_older, &observations, min_inliers)
+        .map_or(newer_from_older, |(pose, _)| pose);
+    Some(refined.inverse())
+}
+
+#[cfg(test)]
+pub(super) mod tests {
+    use super::*;
+    use crate::localize::descriptor_match::Descriptor;
+    use rand::{Rng, SeedableRng};
+    use semlink_proto::Intrinsics;
+
+    pub(in crate::localize::tracker) struct TwoViews {
+        pub camera: Camera,
+        pub features: [Features; 2],
+        pub points: [Vec<Option<Point3<f64>>>; 2],
+        pub newer_in_older: Isometry3<f64>,
+    }
+
+    /// Two views of `n` random points 1.5–3 m away, 6 cm and ~3 degrees
+    /// apart, both with depth; the second's descriptors are the first's when
+    /// `same_place`, fresh ones (another place) when not.
+    pub(in crate::localize::tracker) fn two_views(n: usize, same_place: bool) -> TwoViews {
+        let camera = Camera::new(&Intrinsics::tum_freiburg1(), 640, 480).without_distortion();
+        let cam = Pinhole::of(&camera);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let newer_in_older = Isometry3::new(
+            nalgebra::Vector3::new(0.05, -0.02, 0.03),
+            nalgebra::Vector3::new(0.01, 0.05, -0.02),
+        );
+        let newer_from_older = newer_in_older.inverse();
+        let (mut px, mut pts) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
+        let mut bits = [Vec::new(), Vec::new()];
+        while pts[0].len() < n {
+            let p = Point3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-0.7..0.7),
+                rng.random_range(1.5..3.0),
+            );
+            let q = newer_from_older * p;
+            let (Some(a), Some(b)) = (cam.project(&p), cam.project(&q)) else {
+                continue;
+            };
+            let d = rng.random::<Descriptor>();
+            px[0].push(a);
+            px[1].push(b);
+            pts[0].push(Some(p));
+            pts[1].push(Some(q));
+            bits[0].push(d);
+            bits[1].push(if same_place { d } else { rng.random() });
+        }
+        let [px0, px1] = px;
+        let [b0, b1] = bits;
+        let features = |keypoints: Vec<_>, bits| Features {
+            levels: vec![0; n],
+            keypoints,
+            bits,
+        };
+        TwoViews {
+            camera,
+            features: [features(px0, b0), features(px1, b1)],
+            points: pts,
+            newer_in_older,
+        }
+    }
+
+    impl TwoViews {
+        fn measured(&self, min_inliers: usize) -> Option<Isometry3<f64>> {
+            let view = |i: usize| View {
+                features: &self.features[i],
+                points: &self.points[i],
+            };
+            measured_relative(&self.camera, &view(0), &view(1), min_inliers)
+        }
+    }
+
+    #[test]
+    fn two_views_of_one_place_give_their_relative_pose() {
+        let views = two_views(120, true);
+        let pose = views.measured(60).expect("a pose");
+        let d = views.newer_in_older.inverse() * pose;
+        assert!(d.translation.vector.norm() < 1e-3, "{d}");
+        assert!(d.rotation.angle() < 1e-3, "{d}");
+    }
+
+    #[test]
+    fn views_of_two_places_give_no_pose() {
+        assert!(two_views(120, false).measured(60).is_none());
+    }
+}
