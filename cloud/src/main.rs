@@ -478,7 +478,8 @@ fn run_tool(args: Vec<OsString>) -> Result<()> {
 /// A cosine similarity: a finite value in -1..=1.
 fn parse_similarity(s: &str) -> Result<f32, String> {
     let v: f32 = s.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && (-1.0..=1.0).contains(&v) {
+    // The range holds no NaN or infinity.
+    if (-1.0..=1.0).contains(&v) {
         Ok(v)
     } else {
         Err(format!("{v} is not a similarity in -1..=1"))

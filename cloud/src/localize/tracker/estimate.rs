@@ -27,7 +27,7 @@ const MOTION_MODEL_JUMP: (f64, f64) = (0.10, 10.0);
 const LAST_FRAME_MIN_INFORMATION: f64 = 0.005;
 /// Farther keypoints count as mono in motion-only BA: their depth is too noisy
 /// for a stereo term (ORB-SLAM's `ThDepth`, 40 virtual baselines, 3.2 m).
-pub(super) const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
+const STEREO_MAX_DEPTH_M: f64 = 40.0 * VIRTUAL_BASELINE_M;
 
 impl Tracker {
     /// The frame's pose, its map-point matches, inliers and how it was found.
@@ -189,14 +189,14 @@ impl Tracker {
         let (world, matches) = if self.cfg.motion_only_ba {
             let observations: Vec<PoseObservation> = found
                 .iter()
-                .map(|&(id, k)| PoseObservation {
-                    point: self.map.points[id].position,
-                    u: data.undistorted[k].x,
-                    v: data.undistorted[k].y,
-                    right: data.points[k]
-                        .filter(|p| p.z < STEREO_MAX_DEPTH_M)
-                        .map(|p| cam.right(data.undistorted[k].x, p.z)),
-                    level: data.features.levels[k],
+                .map(|&(id, k)| {
+                    stereo_observation(
+                        &cam,
+                        self.map.points[id].position,
+                        data.undistorted[k],
+                        data.points[k],
+                        data.features.levels[k],
+                    )
                 })
                 .collect();
             let (camera_from_world, inlier) = refine_from_prediction(
@@ -354,6 +354,26 @@ impl Tracker {
     }
 }
 
+/// A match of `point` at the undistorted pixel `px`, a stereo one where
+/// the keypoint's own 3D point (`depth`) is near enough, mono where not.
+pub(super) fn stereo_observation(
+    cam: &Pinhole,
+    point: Point3<f64>,
+    px: Point2<f64>,
+    depth: Option<Point3<f64>>,
+    level: u8,
+) -> PoseObservation {
+    PoseObservation {
+        point,
+        u: px.x,
+        v: px.y,
+        right: depth
+            .filter(|p| p.z < STEREO_MAX_DEPTH_M)
+            .map(|p| cam.right(px.x, p.z)),
+        level,
+    }
+}
+
 /// PnP of a frame's keypoints against a keyframe's 3D points:
 /// `(current from keyframe, inliers, descriptor matches with a 3D point)`,
 /// with at least `min_inliers` inliers. `pixels` are the frame's keypoints as
@@ -367,16 +387,39 @@ pub(super) fn pnp_verify(
     pixels: &[Point2<f64>],
     min_inliers: usize,
 ) -> Option<(Isometry3<f64>, usize, usize)> {
+    let matches = keyframe_matches(features, key_features);
+    pnp_on_keyframe_matches(camera, key_points, pixels, &matches, min_inliers)
+}
+
+/// Lowe's ratio of a frame's descriptor matches against a keyframe's.
+const KEYFRAME_MATCH_RATIO: f32 = 0.8;
+
+/// `(frame keypoint, keyframe keypoint)` descriptor matches.
+pub(super) fn keyframe_matches(
+    features: &Features,
+    key_features: &Features,
+) -> Vec<(usize, usize)> {
     let started = std::time::Instant::now();
-    let matches = match_ratio(&features.bits, &key_features.bits, 0.8);
+    let matches = match_ratio(&features.bits, &key_features.bits, KEYFRAME_MATCH_RATIO);
     tracing::trace!(
         matches = matches.len(),
         ms = started.elapsed().as_secs_f64() * 1e3,
         "descriptor matches against a keyframe"
     );
+    matches
+}
+
+/// [`pnp_verify`] on matches already made ([`keyframe_matches`]).
+pub(super) fn pnp_on_keyframe_matches(
+    camera: &Camera,
+    key_points: &[Option<Point3<f64>>],
+    pixels: &[Point2<f64>],
+    matches: &[(usize, usize)],
+    min_inliers: usize,
+) -> Option<(Isometry3<f64>, usize, usize)> {
     let mut object = Vec::with_capacity(matches.len());
     let mut image: Vec<Point2<f64>> = Vec::with_capacity(matches.len());
-    for (q, t) in matches {
+    for &(q, t) in matches {
         if let (Some(p), Some(&px)) = (key_points.get(t).copied().flatten(), pixels.get(q)) {
             object.push(p);
             image.push(px);

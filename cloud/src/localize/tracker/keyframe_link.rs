@@ -10,10 +10,9 @@
 
 use nalgebra::{Isometry3, Point3};
 
-use super::estimate::{pnp_verify, STEREO_MAX_DEPTH_M};
+use super::estimate::{keyframe_matches, pnp_on_keyframe_matches, stereo_observation};
 use super::pose_refine::{refine_pose, PoseObservation};
 use crate::localize::camera::{Camera, Pinhole};
-use crate::localize::descriptor_match::match_ratio;
 use crate::localize::features::Features;
 
 /// One keyframe's view: its ORB features (as detected) and a 3D point (its
@@ -23,9 +22,6 @@ pub struct View<'a> {
     pub points: &'a [Option<Point3<f64>>],
 }
 
-/// Lowe's ratio of the descriptor matches, as PnP against a keyframe.
-const MATCH_RATIO: f32 = 0.8;
-
 /// The pose of `newer` in `older`'s camera frame, with at least
 /// `min_inliers` matches agreeing; `None` when the views share too little.
 pub fn measured_relative(
@@ -34,36 +30,28 @@ pub fn measured_relative(
     newer: &View,
     min_inliers: usize,
 ) -> Option<Isometry3<f64>> {
-    let (newer_from_older, _, _) = pnp_verify(
+    // One set of matches for both RANSAC and the refinement.
+    let matches = keyframe_matches(newer.features, older.features);
+    let (newer_from_older, _, _) = pnp_on_keyframe_matches(
         camera,
-        older.features,
         older.points,
-        newer.features,
         &newer.features.keypoints,
+        &matches,
         min_inliers,
     )?;
     let cam = Pinhole::of(camera);
-    let observations: Vec<PoseObservation> =
-        match_ratio(&newer.features.bits, &older.features.bits, MATCH_RATIO)
-            .into_iter()
-            .filter_map(|(q, t)| {
-                let point = older.points.get(t).copied().flatten()?;
-                let px = camera.undistort_pixel(newer.features.keypoints.get(q)?);
-                Some(PoseObservation {
-                    point,
-                    u: px.x,
-                    v: px.y,
-                    right: newer
-                        .points
-                        .get(q)
-                        .copied()
-                        .flatten()
-                        .filter(|p| p.z < STEREO_MAX_DEPTH_M)
-                        .map(|p| cam.right(px.x, p.z)),
-                    level: newer.features.levels.get(q).copied().unwrap_or(0),
-                })
-            })
-            .collect();
+    let observations: Vec<PoseObservation> = matches
+        .iter()
+        .filter_map(|&(q, t)| {
+            Some(stereo_observation(
+                &cam,
+                older.points.get(t).copied().flatten()?,
+                camera.undistort_pixel(newer.features.keypoints.get(q)?),
+                newer.points.get(q).copied().flatten(),
+                newer.features.levels.get(q).copied().unwrap_or(0),
+            ))
+        })
+        .collect();
     let refined = refine_pose(&cam, newer_from_older, &observations, min_inliers)
         .map_or(newer_from_older, |(pose, _)| pose);
     Some(refined.inverse())
