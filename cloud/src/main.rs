@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
-use semlink_cloud::localize::{evaluate, read_tum, TrackerConfig};
+use semlink_cloud::localize::{evaluate, read_tum, LoopMeasure, TrackerConfig};
 use semlink_cloud::pipeline::offline::{
     track_dump, ColourPath, FrameSelection, TrackCodec, TrackOutputs,
 };
@@ -152,6 +152,12 @@ enum Command {
         /// Also refine every PnP pose by ICP on the depth images.
         #[arg(long)]
         icp_refine: bool,
+        /// How a loop's relative pose is measured after PnP: motion-only BA, the
+        /// tracker's own refinement (the default), BA with the depth's
+        /// point-to-plane terms in the same solve, or ICP alone (the tracker
+        /// before 2026-12-25), for comparison (see the README).
+        #[arg(long, value_enum, default_value_t = TrackerConfig::default().loop_measure)]
+        loop_measure: LoopMeasure,
         /// Local bundle adjustment after each keyframe, on its own thread (off by
         /// default: it measured worse, see the README).
         #[arg(long)]
@@ -237,6 +243,7 @@ fn main() -> Result<()> {
             covisibility_edges,
             loop_min_similarity,
             icp_refine,
+            loop_measure,
             local_ba,
             keyframe_first,
             no_motion_ba,
@@ -259,6 +266,7 @@ fn main() -> Result<()> {
                 covisibility_edge_min_shared: covisibility_edges,
                 loop_min_similarity,
                 icp_refine,
+                loop_measure,
                 local_ba,
                 local_map_first: !keyframe_first,
                 motion_only_ba: !no_motion_ba,

@@ -106,7 +106,11 @@ impl Surface {
         }
     }
 
-    fn lookup(&self, cam: &Camera, p: &Point3<f64>) -> Option<(Point3<f64>, Vector3<f64>)> {
+    pub(crate) fn lookup(
+        &self,
+        cam: &Camera,
+        p: &Point3<f64>,
+    ) -> Option<(Point3<f64>, Vector3<f64>)> {
         let px = cam.project(p)?;
         let c = (px.x / f64::from(STEP)).round();
         let r = (px.y / f64::from(STEP)).round();
@@ -211,12 +215,12 @@ pub fn align(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use semlink_proto::Intrinsics;
 
     /// A synthetic depth image: a floor, a wall and a box, seen from `pose`.
-    fn render(cam: &Camera, pose: &Isometry3<f64>) -> DepthImage {
+    pub(crate) fn render(cam: &Camera, pose: &Isometry3<f64>) -> DepthImage {
         // Planes: z = 3 (wall), y = 1 (floor), x = -0.8 (side wall).
         render_planes(cam, pose, &[(2, 3.0), (1, 1.0), (0, -0.8)])
     }

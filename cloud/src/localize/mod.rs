@@ -12,5 +12,5 @@ pub mod tracker;
 pub mod trajectory;
 
 pub use evaluate::{evaluate, TrajectoryError};
-pub use tracker::{TrackOutput, TrackState, Tracker, TrackerConfig};
+pub use tracker::{LoopMeasure, TrackOutput, TrackState, Tracker, TrackerConfig};
 pub use trajectory::{read_tum, write_tum, StampedPose};

@@ -1,6 +1,20 @@
 //! The tracker's settings, with the defaults measured on the dumps the README's
 //! localization table names.
 
+/// How a loop's relative pose is refined after PnP RANSAC on the two
+/// keyframes' matches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LoopMeasure {
+    /// ICP on the depth alone (the tracker before 2026-12-25)
+    PnpThenIcp,
+    /// Motion-only BA, the tracker's own refinement (stereo terms from the
+    /// newer keyframe's depth)
+    Features,
+    /// Motion-only BA and point-to-plane terms of the two depth images in
+    /// one solve
+    FeaturesAndDepth,
+}
+
 #[derive(Debug, Clone)]
 pub struct TrackerConfig {
     pub orb_features: i32,
@@ -31,6 +45,8 @@ pub struct TrackerConfig {
     pub loop_max_correction_ratio: f64,
     pub loop_max_correction_m: f64,
     pub loop_max_correction_deg: f64,
+    /// How a verified loop candidate's relative pose is measured.
+    pub loop_measure: LoopMeasure,
     /// A new keyframe sharing at least this many map points with an older one
     /// (besides the one it was tracked against) gets a pose-graph edge to it
     /// too, ORB-SLAM's essential graph: a loop's correction then bends the
@@ -83,6 +99,7 @@ impl Default for TrackerConfig {
             loop_max_correction_ratio: 0.5,
             loop_max_correction_m: 0.1,
             loop_max_correction_deg: 15.0,
+            loop_measure: LoopMeasure::Features,
             covisibility_edge_min_shared: 100,
             search_radius_px: 15.0,
             local_ba: false,

@@ -3,36 +3,56 @@
 //! with the newer keyframe's depth (the tracker's own refinement). It does not
 //! go through the map, so it holds where the map's two sides disagree.
 //!
-//! Loop closing links a keyframe to the one made before it this way when the
-//! tracker hung it from another (an old keyframe whose points it matched after
-//! a loop): the edge as tracked then carries the jump the tracker made onto
-//! the old points, and the pose graph would keep it.
+//! Loop closing measures a loop this way (the measurement tracking goes on
+//! from: README, "Loops measured as tracking measures"), and links a keyframe
+//! to the one made before it this way when the tracker hung it from another
+//! (an old keyframe whose points it matched after a loop): the edge as tracked
+//! then carries the jump the tracker made onto the old points, and the pose
+//! graph would keep it.
 
 use nalgebra::{Isometry3, Point3};
 
+use super::depth_term::DepthTerm;
 use super::estimate::{keyframe_matches, pnp_on_keyframe_matches, stereo_observation};
-use super::pose_refine::{refine_pose, PoseObservation};
+use super::pose_refine::{refine_pose_with_depth, PoseObservation};
 use crate::localize::camera::{Camera, Pinhole};
 use crate::localize::features::Features;
+use crate::localize::icp::Surface;
 
 /// One keyframe's view: its ORB features (as detected) and a 3D point (its
 /// camera frame) per keypoint with depth.
 pub struct View<'a> {
     pub features: &'a Features,
     pub points: &'a [Option<Point3<f64>>],
+    pub surface: &'a Surface,
+}
+
+/// A relative pose measured from two views, with its PnP's support.
+pub struct Measured {
+    /// The pose of the newer view in the older's camera frame.
+    pub newer_in_older: Isometry3<f64>,
+    /// The same from PnP RANSAC alone, before the refinement.
+    pub pnp_newer_in_older: Isometry3<f64>,
+    /// PnP RANSAC's inliers, of `matched` descriptor matches with a 3D point.
+    pub inliers: usize,
+    pub matched: usize,
 }
 
 /// The pose of `newer` in `older`'s camera frame, with at least
 /// `min_inliers` matches agreeing; `None` when the views share too little.
+/// With `depth_sigma_m`, the refinement also fits `newer`'s surface to
+/// `older`'s ([`DepthTerm`]), each point-to-plane pairing weighted as a pixel
+/// residual of that many metres.
 pub fn measured_relative(
     camera: &Camera,
     older: &View,
     newer: &View,
     min_inliers: usize,
-) -> Option<Isometry3<f64>> {
+    depth_sigma_m: Option<f64>,
+) -> Option<Measured> {
     // One set of matches for both RANSAC and the refinement.
     let matches = keyframe_matches(newer.features, older.features);
-    let (newer_from_older, _, _) = pnp_on_keyframe_matches(
+    let (newer_from_older, inliers, matched) = pnp_on_keyframe_matches(
         camera,
         older.points,
         &newer.features.keypoints,
@@ -52,9 +72,26 @@ pub fn measured_relative(
             ))
         })
         .collect();
-    let refined = refine_pose(&cam, newer_from_older, &observations, min_inliers)
-        .map_or(newer_from_older, |(pose, _)| pose);
-    Some(refined.inverse())
+    let depth = depth_sigma_m.map(|sigma_m| DepthTerm {
+        camera,
+        reference: older.surface,
+        moving: newer.surface,
+        sigma_m,
+    });
+    let refined = refine_pose_with_depth(
+        &cam,
+        newer_from_older,
+        &observations,
+        min_inliers,
+        depth.as_ref(),
+    )
+    .map_or(newer_from_older, |(pose, _)| pose);
+    Some(Measured {
+        newer_in_older: refined.inverse(),
+        pnp_newer_in_older: newer_from_older.inverse(),
+        inliers,
+        matched,
+    })
 }
 
 #[cfg(test)]
@@ -120,11 +157,19 @@ pub(super) mod tests {
 
     impl TwoViews {
         fn measured(&self, min_inliers: usize) -> Option<Isometry3<f64>> {
+            let no_depth = Surface {
+                cols: 0,
+                rows: 0,
+                points: Vec::new(),
+                normals: Vec::new(),
+            };
             let view = |i: usize| View {
                 features: &self.features[i],
                 points: &self.points[i],
+                surface: &no_depth,
             };
-            measured_relative(&self.camera, &view(0), &view(1), min_inliers)
+            measured_relative(&self.camera, &view(0), &view(1), min_inliers, None)
+                .map(|m| m.newer_in_older)
         }
     }
 

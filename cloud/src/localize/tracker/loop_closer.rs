@@ -1,7 +1,8 @@
 //! Loop closing, ORB-SLAM's `LoopClosing` role, as a stage of its own so that
 //! it runs beside tracking instead of inside a frame: keyframes come in as
 //! [`LoopJob`]s, loop candidates are ranked by the thumbnail descriptor (at
-//! least `loop_min_gap` keyframes old), verified by PnP and refined by ICP,
+//! least `loop_min_gap` keyframes old), verified by PnP and refined by
+//! motion-only BA as tracking refines a pose ([`LoopMeasure`]),
 //! then every keyframe pose is optimized in its own copy of the pose graph
 //! and sent back as a [`LoopResult`]. A keyframe the tracker hung from an old
 //! keyframe (after a revisit) is linked to the one before it as measured from
@@ -11,10 +12,9 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3};
 
-use super::estimate::pnp_verify;
 use super::keyframe_link::{self, View};
 use super::relocalize::similarity;
-use super::TrackerConfig;
+use super::{LoopMeasure, TrackerConfig};
 use crate::localize::camera::Camera;
 use crate::localize::features::Features;
 use crate::localize::graph::{self, Edge};
@@ -43,6 +43,7 @@ impl LoopJob {
         View {
             features: &self.features,
             points: &self.points,
+            surface: &self.surface,
         }
     }
 }
@@ -84,6 +85,10 @@ pub struct LoopCloser {
 /// this close to the first one's.
 const CONFIRM_WITHIN_KEYFRAMES: usize = 2;
 const CONFIRM_NEAR_KEYFRAMES: usize = 3;
+/// Each point-to-plane pairing of a loop's measurement
+/// ([`LoopMeasure::FeaturesAndDepth`]) weighs as a feature's one-pixel
+/// residual does at this distance along its normal.
+const LOOP_DEPTH_SIGMA_M: f64 = 0.01;
 /// Candidates verified per keyframe, the most similar thumbnails first (each
 /// a PnP RANSAC, on loop closing's thread).
 const CANDIDATES_VERIFIED: usize = 3;
@@ -221,7 +226,9 @@ impl LoopCloser {
             &old.view(),
             &new.view(),
             self.cfg.loop_min_inliers,
-        ) else {
+            None,
+        )
+        .map(|m| m.newer_in_older) else {
             return;
         };
         // A measurement far from how the tracker saw the step is a wrong
@@ -295,16 +302,18 @@ impl LoopCloser {
                 break;
             }
             let old = &self.keyframes[cand];
-            let Some((cur_from_ref, inliers, matched)) = pnp_verify(
+            let depth_sigma_m = (self.cfg.loop_measure == LoopMeasure::FeaturesAndDepth)
+                .then_some(LOOP_DEPTH_SIGMA_M);
+            let Some(measured) = keyframe_link::measured_relative(
                 &new.camera,
-                &old.features,
-                &old.points,
-                &new.features,
-                &new.features.keypoints,
+                &old.view(),
+                &new.view(),
                 self.cfg.loop_min_inliers,
+                depth_sigma_m,
             ) else {
                 continue;
             };
+            let inliers = measured.inliers;
             tracing::debug!(
                 keyframe = id,
                 candidate = cand,
@@ -312,13 +321,17 @@ impl LoopCloser {
                 inliers,
                 "loop candidate"
             );
-            if (inliers as f64) < self.cfg.loop_min_inlier_ratio * matched as f64 {
+            if (inliers as f64) < self.cfg.loop_min_inlier_ratio * measured.matched as f64 {
                 continue;
             }
-            let initial = cur_from_ref.inverse();
-            let relative = icp::align(&new.camera, &old.surface, &new.surface, initial, 10)
-                .filter(|r| r.rmse_m < 0.02)
-                .map_or(initial, |r| r.pose);
+            let relative = if self.cfg.loop_measure == LoopMeasure::PnpThenIcp {
+                let initial = measured.pnp_newer_in_older;
+                icp::align(&new.camera, &old.surface, &new.surface, initial, 10)
+                    .filter(|r| r.rmse_m < 0.02)
+                    .map_or(initial, |r| r.pose)
+            } else {
+                measured.newer_in_older
+            };
             tracing::info!(
                 keyframe = id,
                 with = cand,

@@ -29,6 +29,7 @@ use semlink_rgbd::RgbdFrame;
 use serde::Serialize;
 
 mod config;
+mod depth_term;
 mod estimate;
 pub mod guided_match;
 mod keyframe_link;
@@ -40,7 +41,7 @@ mod pose_refine;
 mod relocalize;
 pub mod rolling_shutter;
 
-pub use config::TrackerConfig;
+pub use config::{LoopMeasure, TrackerConfig};
 pub use local_ba::{BaJob, BaResult};
 pub use loop_closer::{LoopCloser, LoopInput, LoopJob, LoopResult};
 use relocalize::Thumbnail;

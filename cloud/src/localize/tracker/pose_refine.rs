@@ -14,6 +14,7 @@ use nalgebra::{
     Isometry3, Matrix3x6, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 
+use super::depth_term::DepthTerm;
 use crate::localize::camera::Pinhole;
 use crate::localize::features::level_sigma;
 
@@ -45,14 +46,29 @@ pub fn refine_pose(
     observations: &[PoseObservation],
     min_inliers: usize,
 ) -> Option<(Isometry3<f64>, Vec<bool>)> {
+    refine_pose_with_depth(cam, camera_from_world, observations, min_inliers, None)
+}
+
+/// [`refine_pose`] with `depth`'s point-to-plane terms in the same solve.
+pub fn refine_pose_with_depth(
+    cam: &Pinhole,
+    camera_from_world: Isometry3<f64>,
+    observations: &[PoseObservation],
+    min_inliers: usize,
+    depth: Option<&DepthTerm>,
+) -> Option<(Isometry3<f64>, Vec<bool>)> {
     let mut pose = camera_from_world;
     let mut inlier = vec![true; observations.len()];
+    let mut solves = 0;
     for round in 0..ROUNDS {
         // The last round without the kernel, on inliers only (as ORB-SLAM).
         let robust = round + 1 < ROUNDS;
         for _ in 0..ITERATIONS {
-            let mut h = Matrix6::<f64>::zeros();
-            let mut g = Vector6::<f64>::zeros();
+            let (mut h, mut g) = match depth {
+                Some(d) => d.normal_equations(&pose, solves),
+                None => (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros()),
+            };
+            solves += 1;
             let mut used = 0usize;
             for (o, _) in observations.iter().zip(&inlier).filter(|(_, &i)| i) {
                 let Some((r, j)) = residual(cam, &pose, o) else {
