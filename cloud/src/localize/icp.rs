@@ -106,11 +106,7 @@ impl Surface {
         }
     }
 
-    pub(crate) fn lookup(
-        &self,
-        cam: &Camera,
-        p: &Point3<f64>,
-    ) -> Option<(Point3<f64>, Vector3<f64>)> {
+    fn lookup(&self, cam: &Camera, p: &Point3<f64>) -> Option<(Point3<f64>, Vector3<f64>)> {
         let px = cam.project(p)?;
         let c = (px.x / f64::from(STEP)).round();
         let r = (px.y / f64::from(STEP)).round();
@@ -151,6 +147,69 @@ fn exp_se3(xi: &Vector6<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(xi[0], xi[1], xi[2]), rot)
 }
 
+/// Projective association: a moving point pairs with the reference cell it
+/// projects into when within this distance along the cell's normal, the
+/// distance shrinking by `ASSOCIATION_SHRINK` per solve down to
+/// `ASSOCIATION_MIN_M`.
+pub(crate) const ASSOCIATION_START_M: f64 = 0.10;
+pub(crate) const ASSOCIATION_SHRINK: f64 = 0.6;
+pub(crate) const ASSOCIATION_MIN_M: f64 = 0.02;
+/// Huber's kernel on the point-to-plane distance.
+const HUBER_M: f64 = 0.01;
+
+/// One moving point paired with the reference surface.
+pub(crate) struct Pairing {
+    /// The point in the moving surface's frame.
+    pub moving: Point3<f64>,
+    /// The same point in the reference's frame.
+    pub in_reference: Point3<f64>,
+    /// The reference cell's normal (reference frame).
+    pub normal: Vector3<f64>,
+    /// Signed point-to-plane distance.
+    pub distance: f64,
+    /// Huber's weight of `distance`.
+    pub weight: f64,
+}
+
+/// `moving`'s points with a normal, placed by `reference_from_moving`,
+/// paired with the `reference` cells they project into within `max_distance_m`
+/// (ICP's association, shared with the tracker's depth term).
+pub(crate) fn pairings<'a>(
+    cam: &'a Camera,
+    reference: &'a Surface,
+    moving: &'a Surface,
+    reference_from_moving: Isometry3<f64>,
+    max_distance_m: f64,
+) -> impl Iterator<Item = Pairing> + 'a {
+    moving
+        .points
+        .iter()
+        .zip(&moving.normals)
+        .filter_map(move |(p, n_mov)| {
+            let (Some(p), Some(_)) = (p, n_mov) else {
+                return None;
+            };
+            let q = reference_from_moving * p;
+            let (r_pt, r_n) = reference.lookup(cam, &q)?;
+            let e = r_n.dot(&(q - r_pt));
+            if e.abs() > max_distance_m {
+                return None;
+            }
+            let weight = if e.abs() <= HUBER_M {
+                1.0
+            } else {
+                HUBER_M / e.abs()
+            };
+            Some(Pairing {
+                moving: *p,
+                in_reference: q,
+                normal: r_n,
+                distance: e,
+                weight,
+            })
+        })
+}
+
 /// Refines `initial` (moving → reference) by point-to-plane ICP.
 pub fn align(
     cam: &Camera,
@@ -160,8 +219,7 @@ pub fn align(
     iterations: usize,
 ) -> Option<IcpResult> {
     let mut pose = initial;
-    let mut max_dist = 0.10;
-    let huber = 0.01;
+    let mut max_dist = ASSOCIATION_START_M;
     let mut last = None;
     for _ in 0..iterations {
         let mut h = Matrix6::<f64>::zeros();
@@ -169,23 +227,8 @@ pub fn align(
         let mut n_used = 0usize;
         let mut sq = 0.0;
         let mut depth_sum = 0.0;
-        for (p, n_mov) in moving.points.iter().zip(&moving.normals) {
-            let (Some(p), Some(_)) = (p, n_mov) else {
-                continue;
-            };
-            let q = pose * p;
-            let Some((r_pt, r_n)) = reference.lookup(cam, &q) else {
-                continue;
-            };
-            let e = r_n.dot(&(q - r_pt));
-            if e.abs() > max_dist {
-                continue;
-            }
-            let w = if e.abs() <= huber {
-                1.0
-            } else {
-                huber / e.abs()
-            };
+        for pair in pairings(cam, reference, moving, pose, max_dist) {
+            let (q, r_n, e, w) = (pair.in_reference, pair.normal, pair.distance, pair.weight);
             // d e / d xi for a left perturbation: [n, q x n].
             let qxn = q.coords.cross(&r_n);
             let j = Vector6::new(r_n.x, r_n.y, r_n.z, qxn.x, qxn.y, qxn.z);
@@ -206,7 +249,7 @@ pub fn align(
             rmse_m: (sq / n_used as f64).sqrt(),
             min_information: min_information(&h, n_used, depth_sum / n_used as f64),
         });
-        max_dist = (max_dist * 0.6).max(0.02);
+        max_dist = (max_dist * ASSOCIATION_SHRINK).max(ASSOCIATION_MIN_M);
         if step.norm() < 1e-6 {
             break;
         }

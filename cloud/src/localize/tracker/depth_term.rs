@@ -8,16 +8,9 @@
 use nalgebra::{Isometry3, Matrix6, Vector6};
 
 use crate::localize::camera::Camera;
-use crate::localize::icp::Surface;
-
-/// ICP's association schedule (`icp::align`): a point pairs with the surface
-/// cell it projects into when within this distance along the cell's normal,
-/// the distance shrinking by `SHRINK` per solve down to `MIN_DISTANCE_M`.
-const START_DISTANCE_M: f64 = 0.10;
-const SHRINK: f64 = 0.6;
-const MIN_DISTANCE_M: f64 = 0.02;
-/// Huber's kernel on the point-to-plane distance, as ICP's.
-const HUBER_M: f64 = 0.01;
+use crate::localize::icp::{
+    pairings, Surface, ASSOCIATION_MIN_M, ASSOCIATION_SHRINK, ASSOCIATION_START_M,
+};
 
 /// The frame's surface (`moving`, its camera frame) against `reference`
 /// (the world of the pose being refined, seen by `camera`), each pairing
@@ -38,38 +31,29 @@ impl DepthTerm<'_> {
         camera_from_world: &Isometry3<f64>,
         solve: usize,
     ) -> (Matrix6<f64>, Vector6<f64>) {
-        let max_distance =
-            (START_DISTANCE_M * SHRINK.powi(solve.min(16) as i32)).max(MIN_DISTANCE_M);
+        let max_distance = (ASSOCIATION_START_M * ASSOCIATION_SHRINK.powi(solve.min(16) as i32))
+            .max(ASSOCIATION_MIN_M);
         let info = self.sigma_m.powi(-2);
         let world_from_camera = camera_from_world.inverse();
         let rotation = camera_from_world.rotation;
         let mut h = Matrix6::zeros();
         let mut g = Vector6::zeros();
-        for (p, n) in self.moving.points.iter().zip(&self.moving.normals) {
-            let (Some(p), Some(_)) = (p, n) else {
-                continue;
-            };
-            let q = world_from_camera * p;
-            let Some((on_surface, normal)) = self.reference.lookup(self.camera, &q) else {
-                continue;
-            };
-            let e = normal.dot(&(q - on_surface));
-            if e.abs() > max_distance {
-                continue;
-            }
-            let w = info
-                * if e.abs() <= HUBER_M {
-                    1.0
-                } else {
-                    HUBER_M / e.abs()
-                };
+        let pairs = pairings(
+            self.camera,
+            self.reference,
+            self.moving,
+            world_from_camera,
+            max_distance,
+        );
+        for pair in pairs {
+            let w = info * pair.weight;
             // q = (T⁻¹ exp(-ξ)) p: d e / d(ω, ν) = [m × p, -m], m the normal
             // in the camera's frame.
-            let m = rotation * normal;
-            let mxp = m.cross(&p.coords);
+            let m = rotation * pair.normal;
+            let mxp = m.cross(&pair.moving.coords);
             let j = Vector6::new(mxp.x, mxp.y, mxp.z, -m.x, -m.y, -m.z);
             h += w * j * j.transpose();
-            g += w * j * e;
+            g += w * j * pair.distance;
         }
         (h, g)
     }
