@@ -196,6 +196,7 @@ pub async fn run(cfg: EdgeConfig, token: String, opts: RunOptions) -> EdgeResult
             width: w,
             height: h,
             snr_db: encode_cfg.snr_db,
+            rate_tolerance: encode_cfg.rate_tolerance,
             model: color_model.as_ref(),
         })
     })

@@ -61,6 +61,7 @@ pub struct BenchReport {
     /// Learned encoders by model id (`--model`), at `snr_db`.
     pub learned: BTreeMap<String, LearnedRow>,
     pub snr_db: f32,
+    pub rate_tolerance: f32,
     pub depth: BTreeMap<String, DepthRow>,
 }
 
@@ -72,6 +73,8 @@ pub struct BenchOptions {
     pub models: Vec<PathBuf>,
     /// The channel SNR the learned encoders encode for.
     pub snr_db: f32,
+    /// Their rate-aware code choice (0: the nearest codes).
+    pub rate_tolerance: f32,
     pub progress: bool,
 }
 
@@ -191,7 +194,13 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
         for (model, codec, s) in &mut learned {
             let codec = match codec {
                 Some(c) => c,
-                slot => slot.insert(LearnedColorCodec::new(model, width, height, opts.snr_db)?),
+                slot => slot.insert(LearnedColorCodec::with_rate_tolerance(
+                    model,
+                    width,
+                    height,
+                    opts.snr_db,
+                    opts.rate_tolerance,
+                )?),
             };
             let t0 = Instant::now();
             let payload = codec.encode(&frame.rgb)?;
@@ -242,6 +251,7 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
             })
             .collect(),
         snr_db: opts.snr_db,
+        rate_tolerance: opts.rate_tolerance,
         depth: depth_methods
             .iter()
             .zip(depth)
@@ -275,8 +285,8 @@ impl BenchReport {
         }
         if !self.learned.is_empty() {
             s.push_str(&format!(
-                "\nlearned encoder (tract, 1 thread, {} dB)  bytes/frame  encode ms  p95 ms\n",
-                self.snr_db
+                "\nlearned encoder (tract, 1 thread, {} dB, rate tolerance {})  bytes/frame  encode ms  p95 ms\n",
+                self.snr_db, self.rate_tolerance
             ));
             for (id, r) in &self.learned {
                 s.push_str(&format!(

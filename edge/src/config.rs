@@ -77,6 +77,10 @@ pub struct EncodeConfig {
     pub keyframe_interval: u32,
     pub depth_codec: String,
     pub snr_db: f32,
+    /// The learned codec: a cell takes a code its grid coder sends cheaply (the
+    /// previous frame's, a neighbour's) when that code is within this many of
+    /// the frame's mean quantization errors of its nearest; 0: the nearest.
+    pub rate_tolerance: f32,
 }
 
 /// `encode.snr_db`'s default: the channel SNR the learned encoder encodes for.
@@ -160,6 +164,7 @@ impl Default for EncodeConfig {
             keyframe_interval: semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL,
             depth_codec: "palette-rc".into(),
             snr_db: DEFAULT_SNR_DB,
+            rate_tolerance: semlink_rgbd::color::codeword_choice::DEFAULT_RATE_TOLERANCE,
         }
     }
 }
@@ -263,6 +268,13 @@ impl EdgeConfig {
         }
         if !self.encode.snr_db.is_finite() {
             return Err("encode.snr_db must be a finite number of dB".into());
+        }
+        let max = semlink_rgbd::color::codeword_choice::MAX_RATE_TOLERANCE;
+        if !(0.0..=max).contains(&self.encode.rate_tolerance) {
+            return Err(format!(
+                "encode.rate_tolerance must be within 0..={max}, got {}",
+                self.encode.rate_tolerance
+            ));
         }
         if !self.model.sha256.is_empty()
             && (self.model.sha256.len() != 64

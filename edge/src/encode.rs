@@ -36,6 +36,8 @@ pub struct ColorSettings<'a> {
     pub height: u32,
     /// Channel SNR the learned codec encodes for.
     pub snr_db: f32,
+    /// The learned codec's rate-aware code choice (0: the nearest codes).
+    pub rate_tolerance: f32,
     /// The verified encoder model; the learned codec needs one.
     pub model: Option<&'a LocalModel>,
 }
@@ -58,8 +60,14 @@ pub fn make_color_codec(s: &ColorSettings<'_>) -> EdgeResult<Box<dyn ColorCodec>
                 )
             })?;
             Box::new(
-                LearnedColorCodec::new(model, s.width, s.height, s.snr_db)?
-                    .with_keyframe_interval(s.keyframe_interval),
+                LearnedColorCodec::with_rate_tolerance(
+                    model,
+                    s.width,
+                    s.height,
+                    s.snr_db,
+                    s.rate_tolerance,
+                )?
+                .with_keyframe_interval(s.keyframe_interval),
             )
         }
     })
@@ -170,6 +178,7 @@ mod tests {
             width: 64,
             height: 48,
             snr_db: 20.0,
+            rate_tolerance: 0.0,
             model: None,
         };
         let err = make_color_codec(&settings).err().expect("no model");

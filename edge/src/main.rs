@@ -76,6 +76,9 @@ enum Command {
         /// The channel SNR (dB) the learned encoders encode for.
         #[arg(long, default_value_t = semlink_edge::config::DEFAULT_SNR_DB)]
         snr_db: f32,
+        /// The learned encoders' rate-aware code choice, as `stream --rate-tolerance`.
+        #[arg(long, default_value_t = semlink_rgbd::color::codeword_choice::DEFAULT_RATE_TOLERANCE)]
+        rate_tolerance: f32,
         /// Print one JSON object instead of tables.
         #[arg(long)]
         json: bool,
@@ -151,6 +154,11 @@ struct StreamArgs {
     /// Channel SNR to encode for, in dB (used by the learned codec).
     #[arg(long, default_value_t = 20.0)]
     snr_db: f32,
+    /// The learned codec: a cell takes the code its grid coder sends cheaply (the
+    /// previous frame's, a neighbour's) when it is within this many of the frame's
+    /// mean quantization errors of the nearest (0: always the nearest).
+    #[arg(long, default_value_t = semlink_rgbd::color::codeword_choice::DEFAULT_RATE_TOLERANCE)]
+    rate_tolerance: f32,
     /// Fetch and verify this encoder model from the cloud before streaming.
     #[arg(long)]
     model: Option<String>,
@@ -194,6 +202,7 @@ impl StreamArgs {
         cfg.encode.keyframe_interval = self.keyframe_interval;
         cfg.encode.depth_codec = self.depth_codec.name();
         cfg.encode.snr_db = self.snr_db;
+        cfg.encode.rate_tolerance = self.rate_tolerance;
         cfg.uplink.queue = self.queue;
         cfg.uplink.spool_dir = self.spool_dir.clone().unwrap_or_default();
         cfg.uplink.spool_max_mb = self.spool_max_mb;
@@ -269,6 +278,7 @@ fn main() -> Result<()> {
             frames,
             models,
             snr_db,
+            rate_tolerance,
             json,
         } => {
             let dump =
@@ -277,6 +287,7 @@ fn main() -> Result<()> {
                 max_frames: frames,
                 models,
                 snr_db,
+                rate_tolerance,
                 progress: !json,
             };
             let report = semlink_edge::bench::run(&dump, &opts)?;

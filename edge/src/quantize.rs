@@ -9,6 +9,7 @@ use std::path::Path;
 use image::RgbImage;
 use semlink_encoder::OnnxEncoder;
 use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
+use semlink_rgbd::color::codeword_choice::CodeDistances;
 use semlink_rgbd::color::codeword_rc::GridStreamEncoder;
 use semlink_rgbd::color::ColorCodec;
 use semlink_rgbd::{RgbdError, RgbdResult};
@@ -36,6 +37,24 @@ impl LearnedColorCodec {
         )
     }
 
+    /// [`new`](Self::new) with rate-aware code choice at `rate_tolerance`
+    /// (`semlink_rgbd::color::codeword_choice`; 0: the nearest codes).
+    pub fn with_rate_tolerance(
+        model: &LocalModel,
+        width: u32,
+        height: u32,
+        snr_db: f32,
+        rate_tolerance: f32,
+    ) -> EdgeResult<Self> {
+        Self::open(
+            &model.manifest.model_id,
+            &model.encoder_path,
+            (width, height),
+            snr_db,
+            rate_tolerance,
+        )
+    }
+
     /// An encoder file, unverified (tests, benchmarks).
     pub fn from_file(
         model_id: &str,
@@ -44,26 +63,45 @@ impl LearnedColorCodec {
         height: u32,
         snr_db: f32,
     ) -> EdgeResult<Self> {
+        Self::open(model_id, path, (width, height), snr_db, 0.0)
+    }
+
+    /// An encoder file, unverified, with rate-aware code choice at `rate_tolerance`.
+    pub fn open(
+        model_id: &str,
+        path: &Path,
+        (width, height): (u32, u32),
+        snr_db: f32,
+        rate_tolerance: f32,
+    ) -> EdgeResult<Self> {
+        let stream = GridStreamEncoder::new(semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)
+            .with_rate_tolerance(rate_tolerance)
+            .map_err(|e| EdgeError::Config(format!("encode.rate_tolerance: {e}")))?;
         if !snr_db.is_finite() {
             return Err(EdgeError::Config(format!(
                 "encode.snr_db must be finite, got {snr_db}"
             )));
         }
-        let encoder = OnnxEncoder::load(path, width as usize, height as usize)
-            .map_err(|e| EdgeError::Model(format!("model {model_id}: {e}")))?;
+        let encoder = OnnxEncoder::load_with(
+            path,
+            width as usize,
+            height as usize,
+            stream.chooses_codes(),
+        )
+        .map_err(|e| EdgeError::Model(format!("model {model_id}: {e}")))?;
         let (gw, gh) = encoder.grid_size();
-        tracing::info!(model = %model_id, width, height, grid = %format!("{gw}x{gh}"), bits = encoder.bits(), snr_db, "learned colour codec ready");
+        tracing::info!(model = %model_id, width, height, grid = %format!("{gw}x{gh}"), bits = encoder.bits(), snr_db, rate_tolerance, "learned colour codec ready");
         Ok(Self {
             encoder,
             model_id: model_id.to_string(),
             snr_db,
-            stream: GridStreamEncoder::new(semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL),
+            stream,
         })
     }
 
     /// An intra grid every `frames` frames (0: only the first and those asked for).
     pub fn with_keyframe_interval(mut self, frames: u32) -> Self {
-        self.stream = GridStreamEncoder::new(frames);
+        self.stream = self.stream.with_keyframe_interval(frames);
         self
     }
 
@@ -82,16 +120,33 @@ impl ColorCodec for LearnedColorCodec {
     }
 
     fn encode(&mut self, rgb: &RgbImage) -> RgbdResult<ColorPayload> {
-        let grid =
-            self.encoder
+        let fail = |why: String| RgbdError::ColorCodec {
+            codec: format!("learned-{}", self.model_id),
+            why,
+        };
+        let data = if self.stream.chooses_codes() {
+            let (grid, d) = self
+                .encoder
+                .encode_image_with_distances(rgb, self.snr_db)
+                .map_err(|e| fail(e.to_string()))?;
+            let distances = CodeDistances {
+                by_code: &d.by_code,
+                cells: grid.indices.len(),
+                mean_error: d.mean_error,
+            };
+            self.stream
+                .encode_choosing(grid, Some(&distances))
+                .map_err(|e| fail(e.to_string()))?
+        } else {
+            let grid = self
+                .encoder
                 .encode_image(rgb, self.snr_db)
-                .map_err(|e| RgbdError::ColorCodec {
-                    codec: self.name(),
-                    why: e.to_string(),
-                })?;
+                .map_err(|e| fail(e.to_string()))?;
+            self.stream.encode(grid)
+        };
         Ok(ColorPayload {
             codec: ColorCodecId::LearnedVq as i32,
-            data: self.stream.encode(grid),
+            data,
         })
     }
 
@@ -147,6 +202,29 @@ mod tests {
         assert!(err.to_string().contains("only in the cloud"), "{err}");
         let err = codec.encode(&RgbImage::new(32, 32)).expect_err("size");
         assert!(err.to_string().contains("64x48"), "{err}");
+
+        // Rate-aware code choice: the same frames, fewer or equal bytes, and a
+        // grid stream the cloud decodes as it does any other.
+        let mut cheap = LearnedColorCodec::open("m1", &path, (64, 48), 15.0, 4.0).expect("codec");
+        let mut stream = semlink_rgbd::color::codeword_rc::GridStreamDecoder::default();
+        let frames: Vec<RgbImage> = (0..4)
+            .map(|i| RgbImage::from_raw(64, 48, test_image(64, 48, 3 + i)).expect("image"))
+            .collect();
+        let mut plain = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0).expect("codec");
+        let (mut plain_bytes, mut cheap_bytes) = (0, 0);
+        for (i, rgb) in frames.iter().enumerate() {
+            plain_bytes += plain.encode(rgb).expect("encode").data.len();
+            let payload = cheap.encode(rgb).expect("encode");
+            cheap_bytes += payload.data.len();
+            stream
+                .decode(&payload.data, (4, 3, 6), i as u64 + 1)
+                .expect("decodes");
+        }
+        assert!(cheap_bytes <= plain_bytes, "{cheap_bytes} > {plain_bytes}");
+        let err = LearnedColorCodec::open("m1", &path, (64, 48), 15.0, -1.0)
+            .err()
+            .expect("negative tolerance");
+        assert!(err.to_string().contains("rate_tolerance"), "{err}");
 
         std::fs::write(&path, b"not a model").expect("write");
         let err = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0)

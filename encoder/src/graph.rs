@@ -28,6 +28,9 @@ pub const IR_VERSION: i64 = 7;
 pub const INPUT_IMAGE: &str = "image";
 pub const INPUT_SNR: &str = "snr_db";
 pub const OUTPUT_INDICES: &str = "indices";
+/// The VQ's distance convolution, `‖e_k‖² − 2 z·e_k` `[1, K, h, w]`: the runner
+/// reads it, and the latent it convolves, for rate-aware code choice.
+pub const VQ_DISTANCE: &str = "vq.distance";
 pub const META_FORMAT: &str = "semlink.format";
 pub const FORMAT: &str = "semlink-edge-encoder/1";
 pub const META_CODEBOOK_SIZE: &str = "semlink.codebook_size";
@@ -238,7 +241,7 @@ impl Builder {
         let dist = self.node(
             "Conv",
             &[z, &w, &n],
-            "vq.distance".into(),
+            VQ_DISTANCE.into(),
             vec![attr_ints("kernel_shape", &[1, 1])],
         );
         self.node(

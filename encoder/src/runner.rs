@@ -14,6 +14,9 @@ use crate::graph::{INPUT_IMAGE, INPUT_SNR, META_CODEBOOK_SIZE, OUTPUT_INDICES};
 use crate::weights::MAX_CODEBOOK_SIZE;
 use crate::{EncoderError, EncoderResult};
 
+mod distances;
+pub use distances::CodeDistanceMap;
+
 type Plan = Arc<TypedRunnableModel>;
 
 /// The edge encoder for one frame size.
@@ -25,9 +28,11 @@ pub struct OnnxEncoder {
     grid_width: u16,
     grid_height: u16,
     codebook_size: usize,
+    /// The plan also gives the VQ's distances and its latent (outputs 1, 2).
+    with_distances: bool,
 }
 
-fn graph_err(why: impl Into<String>) -> EncoderError {
+pub(crate) fn graph_err(why: impl Into<String>) -> EncoderError {
     EncoderError::Graph(why.into())
 }
 
@@ -144,7 +149,12 @@ fn input_index(model: &InferenceModel, name: &str) -> EncoderResult<usize> {
         .ok_or_else(|| graph_err(format!("tract sees no input {name:?}")))
 }
 
-fn plan_for(proto: &pb::ModelProto, width: usize, height: usize) -> EncoderResult<TypedModel> {
+fn plan_for(
+    proto: &pb::ModelProto,
+    width: usize,
+    height: usize,
+    with_distances: bool,
+) -> EncoderResult<TypedModel> {
     let mut model = tract_onnx::onnx()
         .model_for_proto_model(proto)
         .map_err(EncoderError::tract("reading the graph"))?;
@@ -157,8 +167,12 @@ fn plan_for(proto: &pb::ModelProto, width: usize, height: usize) -> EncoderResul
         .copied()
         .find(|o| model.outlet_label(*o) == Some(OUTPUT_INDICES))
         .ok_or_else(|| graph_err(format!("tract sees no output {OUTPUT_INDICES:?}")))?;
+    let mut selected = vec![indices];
+    if with_distances {
+        selected.extend(distances::outlets(&model)?);
+    }
     model
-        .select_output_outlets(&[indices])
+        .select_output_outlets(&selected)
         .map_err(EncoderError::tract("selecting the output"))?;
     let image = input_index(&model, INPUT_IMAGE)?;
     let snr = input_index(&model, INPUT_SNR)?;
@@ -179,12 +193,23 @@ fn plan_for(proto: &pb::ModelProto, width: usize, height: usize) -> EncoderResul
 impl OnnxEncoder {
     /// Loads an `.onnx` file for `width x height` frames.
     pub fn load(path: impl AsRef<Path>, width: usize, height: usize) -> EncoderResult<Self> {
+        Self::load_with(path, width, height, false)
+    }
+
+    /// [`load`](Self::load); `with_distances`: for
+    /// [`encode_with_distances`](Self::encode_with_distances) too.
+    pub fn load_with(
+        path: impl AsRef<Path>,
+        width: usize,
+        height: usize,
+        with_distances: bool,
+    ) -> EncoderResult<Self> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| EncoderError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        Self::from_bytes(&bytes, width, height).map_err(|e| match e {
+        Self::from_bytes_with(&bytes, width, height, with_distances).map_err(|e| match e {
             EncoderError::NotOnnx(why) => {
                 EncoderError::NotOnnx(format!("{}: {why}", path.display()))
             }
@@ -195,6 +220,17 @@ impl OnnxEncoder {
 
     /// Loads an ONNX model from memory for `width x height` frames.
     pub fn from_bytes(bytes: &[u8], width: usize, height: usize) -> EncoderResult<Self> {
+        Self::from_bytes_with(bytes, width, height, false)
+    }
+
+    /// [`from_bytes`](Self::from_bytes); `with_distances`: for
+    /// [`encode_with_distances`](Self::encode_with_distances) too.
+    pub fn from_bytes_with(
+        bytes: &[u8],
+        width: usize,
+        height: usize,
+        with_distances: bool,
+    ) -> EncoderResult<Self> {
         let proto =
             pb::ModelProto::decode(bytes).map_err(|e| EncoderError::NotOnnx(e.to_string()))?;
         let codebook_size = check_proto(&proto)?;
@@ -206,7 +242,7 @@ impl OnnxEncoder {
             });
         }
         check_patch_stem(&proto, width, height)?;
-        let model = plan_for(&proto, width, height)?;
+        let model = plan_for(&proto, width, height, with_distances)?;
         let fact = model
             .output_fact(0)
             .map_err(EncoderError::tract("reading the output fact"))?;
@@ -250,6 +286,7 @@ impl OnnxEncoder {
             grid_width,
             grid_height,
             codebook_size,
+            with_distances,
         })
     }
 
@@ -274,6 +311,16 @@ impl OnnxEncoder {
 
     /// The graph's raw output: `grid_height * grid_width` indices, row-major.
     pub fn indices(&self, rgb: &[u8], snr_db: f32) -> EncoderResult<Vec<i64>> {
+        let out = self.run(rgb, snr_db)?;
+        let view = out
+            .first()
+            .ok_or_else(|| graph_err("the plan gave no output"))?
+            .to_plain_array_view::<i64>()
+            .map_err(EncoderError::tract("reading the indices"))?;
+        Ok(view.iter().copied().collect())
+    }
+
+    pub(crate) fn run(&self, rgb: &[u8], snr_db: f32) -> EncoderResult<TVec<TValue>> {
         let expected = self.width * self.height * 3;
         if rgb.len() != expected {
             return Err(EncoderError::BufferLength {
@@ -299,24 +346,22 @@ impl OnnxEncoder {
                 why: e.to_string(),
             })?;
         let snr = tract_ndarray::Array2::from_elem((1, 1), snr_db);
-        let out = self
-            .plan
+        self.plan
             .run(tvec!(
                 Tensor::from(image).into_tvalue(),
                 Tensor::from(snr).into_tvalue()
             ))
-            .map_err(EncoderError::tract("running the encoder"))?;
-        let view = out
-            .first()
-            .ok_or_else(|| graph_err("the plan gave no output"))?
-            .to_plain_array_view::<i64>()
-            .map_err(EncoderError::tract("reading the indices"))?;
-        Ok(view.iter().copied().collect())
+            .map_err(EncoderError::tract("running the encoder"))
     }
 
     /// RGB8, HWC, `width x height` as loaded → the frame's codeword grid.
     pub fn encode(&self, rgb: &[u8], snr_db: f32) -> EncoderResult<CodewordGrid> {
         let raw = self.indices(rgb, snr_db)?;
+        self.grid(raw)
+    }
+
+    /// The graph's indices, checked, as a grid.
+    pub(crate) fn grid(&self, raw: Vec<i64>) -> EncoderResult<CodewordGrid> {
         let cells = usize::from(self.grid_width) * usize::from(self.grid_height);
         if raw.len() != cells {
             return Err(graph_err(format!(
@@ -346,8 +391,7 @@ impl OnnxEncoder {
         )?)
     }
 
-    /// [`encode`](Self::encode) for an image, checked against the loaded size.
-    pub fn encode_image(&self, rgb: &RgbImage, snr_db: f32) -> EncoderResult<CodewordGrid> {
+    pub(crate) fn check_size(&self, rgb: &RgbImage) -> EncoderResult<()> {
         let (w, h) = (rgb.width() as usize, rgb.height() as usize);
         if (w, h) != (self.width, self.height) {
             return Err(EncoderError::ImageSize {
@@ -357,6 +401,12 @@ impl OnnxEncoder {
                 found_h: h,
             });
         }
+        Ok(())
+    }
+
+    /// [`encode`](Self::encode) for an image, checked against the loaded size.
+    pub fn encode_image(&self, rgb: &RgbImage, snr_db: f32) -> EncoderResult<CodewordGrid> {
+        self.check_size(rgb)?;
         self.encode(rgb.as_raw(), snr_db)
     }
 }

@@ -206,3 +206,42 @@ fn graphs_without_the_expected_names_or_metadata_are_refused() {
     let err = OnnxEncoder::from_bytes(&bare.encode_to_vec(), W, H).expect_err("metadata");
     assert!(err.to_string().contains(META_CODEBOOK_SIZE), "{err}");
 }
+
+/// The distances tract gives for rate-aware code choice are the reference's
+/// (`‖e_k‖² − 2 z·e_k`, code-major), and the mean error is `‖z − e_nearest‖²`'s.
+#[test]
+fn code_distances_match_the_reference() {
+    let weights = synthetic(&SyntheticSpec::small(true), 5);
+    let onnx = semlink_encoder::to_onnx(&weights).expect("export");
+    let enc = OnnxEncoder::from_bytes_with(&onnx, W, H, true).expect("load");
+    let rgb = test_image(W, H, 77);
+    let (grid, d) = enc.encode_with_distances(&rgb, 12.0).expect("tract");
+    assert_eq!(grid, enc.encode(&rgb, 12.0).expect("plain"));
+    let z = reference::latent(&weights, &rgb, W, H, 12.0).expect("reference");
+    let want = reference::distances(&weights, &z);
+    let cells = grid.indices.len();
+    assert_eq!(d.by_code.len(), cells * enc.codebook_size());
+    let mut error = 0.0;
+    for (cell, row) in want.iter().enumerate() {
+        for (k, w) in row.iter().enumerate() {
+            let got = d.by_code[k * cells + cell];
+            assert!(
+                (got - w).abs() <= 1e-3 * (1.0 + w.abs()),
+                "cell {cell} code {k}: {got} vs {w}"
+            );
+        }
+        let norm: f32 = (0..z.channels)
+            .map(|c| z.data[c * cells + cell].powi(2))
+            .sum();
+        error += norm + row[usize::from(grid.indices[cell])];
+    }
+    let error = error / cells as f32;
+    assert!(
+        (d.mean_error - error).abs() <= 1e-3 * (1.0 + error),
+        "{} vs {error}",
+        d.mean_error
+    );
+    // Without them loaded, asking is an error, not a panic.
+    let plain = OnnxEncoder::from_bytes(&onnx, W, H).expect("load");
+    assert!(plain.encode_with_distances(&rgb, 12.0).is_err());
+}

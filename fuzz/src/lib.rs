@@ -93,6 +93,18 @@ pub fn codewords(data: &[u8]) {
                 assert_eq!(again.as_ref(), Ok(&g));
             }
         }
+        // In a stream, after a real frame: a grid that carries that frame's
+        // coding contexts is read with them.
+        if let Some(first) = reference {
+            let mut encoder = codeword_rc::GridStreamEncoder::new(0);
+            let mut stream = codeword_rc::GridStreamDecoder::default();
+            let intra = encoder.encode(first.clone());
+            if stream.decode(&intra, (w, h, bits), 1).is_ok() {
+                if let Ok(g) = stream.decode(data, (w, h, bits), 2) {
+                    assert!(g.validate().is_ok());
+                }
+            }
+        }
     }
 }
 

@@ -22,6 +22,29 @@ impl Default for Bit {
     }
 }
 
+/// Probabilities are priced in steps of 2^PRICE_SHIFT (LZMA's price table).
+const PRICE_SHIFT: u32 = 4;
+
+fn price_table() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..PROB_ONE >> PRICE_SHIFT)
+            .map(|i| {
+                let p = (f32::from(i) + 0.5) * f32::from(1u16 << PRICE_SHIFT) / f32::from(PROB_ONE);
+                -p.log2()
+            })
+            .collect()
+    })
+}
+
+impl Bit {
+    /// What coding `bit` would cost now, in bits (an estimate, for choices).
+    pub fn price(self, bit: bool) -> f32 {
+        let p0 = if bit { PROB_ONE - self.0 } else { self.0 };
+        price_table()[usize::from(p0 >> PRICE_SHIFT)]
+    }
+}
+
 pub struct Encoder {
     low: u64,
     range: u32,

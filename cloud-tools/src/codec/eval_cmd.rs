@@ -20,72 +20,7 @@ pub use super::eval_report::{EvalReport, PointRatio, RdPoint, Timing};
 use semlink_cloud::codec::model_dir::{CodecModel, ENCODER_FILE};
 use semlink_cloud::{CloudError, CloudResult};
 
-#[derive(Debug, Clone, clap::Args)]
-pub struct EvalArgs {
-    /// The test dump (e.g. ../shared/data/tum_fr1_rpy_head).
-    #[arg(long)]
-    pub dump: PathBuf,
-    /// Codec model directories; by default every one under models/codec/.
-    #[arg(long, num_args = 1..)]
-    pub models: Vec<PathBuf>,
-    /// Frames evaluated, spread evenly over the dump.
-    #[arg(long, default_value_t = 20)]
-    pub frames: usize,
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 5.0, 10.0, 15.0, 20.0])]
-    pub snrs: Vec<f64>,
-    #[arg(long, value_delimiter = ',', default_values_t = [1u8, 2, 3, 5, 10, 20, 30, 50, 70, 90, 95])]
-    pub jpeg_qualities: Vec<u8>,
-    /// JPEG quality on the noisy digital channel (PSNR vs SNR).
-    #[arg(long, default_value_t = 50)]
-    pub jpeg_channel_quality: u8,
-    /// H.264 quantizers for the rate–distortion curve.
-    #[arg(long, value_delimiter = ',', default_values_t = [18u8, 22, 26, 30, 34, 38, 42, 46, 51])]
-    pub h264_qps: Vec<u8>,
-    /// H.264 quantizer on the noisy digital channel (PSNR vs SNR).
-    #[arg(long, default_value_t = 38)]
-    pub h264_channel_qp: u8,
-    /// H.264: a keyframe every this many frames.
-    #[arg(long, default_value_t = semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)]
-    pub keyframe_interval: u32,
-    /// H.264 codes this many of the dump's first frames, consecutively.
-    #[arg(long, default_value_t = 300)]
-    pub h264_frames: usize,
-    /// Rate–task curves: JPEG qualities tracked (and segmented).
-    #[arg(long, value_delimiter = ',', default_values_t = [10u8, 50, 90])]
-    pub task_jpeg_qualities: Vec<u8>,
-    /// Rate–task curves: H.264 quantizers tracked (and segmented).
-    #[arg(long, value_delimiter = ',', default_values_t = [26u8, 34, 42])]
-    pub task_h264_qps: Vec<u8>,
-    /// Labelled dumps (label.txt) for the rate–task curves' mIoU; none: no mIoU.
-    #[arg(long, num_args = 1..)]
-    pub task_seg_dump: Vec<PathBuf>,
-    /// The segmenter the rate–task curves' mIoU is measured with.
-    #[command(flatten)]
-    pub segmenter: semlink_cloud::segment::SegmenterChoice,
-    /// Skip the rate–task curves (they track the dump once per operating point).
-    #[arg(long)]
-    pub no_task: bool,
-    #[arg(long, value_delimiter = ',', default_values = ["160x120", "320x240", "640x480", "1280x960"])]
-    pub sizes: Vec<String>,
-    /// Link rates for the transmit time, Mbit/s.
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 5.0, 10.0, 20.0])]
-    pub links_mbps: Vec<f64>,
-    /// Plots go here (psnr_vs_snr.png, ms_ssim_vs_snr.png, rd.png, time_vs_size.png).
-    #[arg(long, default_value = "eval-out")]
-    pub out: PathBuf,
-    #[arg(long)]
-    pub json: bool,
-}
-
-impl EvalArgs {
-    /// H.264 at quantizer `qp` with this run's keyframe interval.
-    pub(super) fn h264(&self, qp: u8) -> semlink_rgbd::color::H264Settings {
-        semlink_rgbd::color::H264Settings {
-            qp,
-            keyframe_interval: self.keyframe_interval,
-        }
-    }
-}
+pub use super::eval_args::EvalArgs;
 
 pub(super) fn internal(e: impl std::fmt::Display) -> CloudError {
     CloudError::Internal(e.to_string())
@@ -135,7 +70,7 @@ pub(super) fn to_tensor(rgb: &RgbImage) -> Tensor {
     rgb_u8_tensor(rgb).unsqueeze(0).to_kind(Kind::Float) / 255.0
 }
 
-fn from_tensor(t: &Tensor) -> Tensor {
+pub(super) fn from_tensor(t: &Tensor) -> Tensor {
     (t.clamp(0.0, 1.0) * 255.0).round() / 255.0
 }
 
@@ -196,6 +131,9 @@ fn bytes_at_psnr(points: &[RdPoint], psnr_db: f64) -> Option<f64> {
         })
     })
 }
+
+/// The `rd` key of the rate-aware points (`rate_aware` in the JSON has the detail).
+pub const RATE_AWARE: &str = "ours-rate-aware";
 
 pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     tch::set_num_threads(1);
@@ -265,7 +203,9 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     }
     curves.push(("jpeg".into(), ChannelPath::Digital, None));
     bar.set_length(
-        ((curves.len() * frames.len() + 1) * args.snrs.len() + args.h264_qps.len()) as u64,
+        ((curves.len() * frames.len() + 1) * args.snrs.len()
+            + args.h264_qps.len()
+            + methods.len() * args.rate_tolerances.len()) as u64,
     );
     for (label, path, m) in &curves {
         for &snr in &args.snrs {
@@ -316,6 +256,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
     let mut rd: BTreeMap<String, Vec<RdPoint>> = BTreeMap::new();
     let mut usage = BTreeMap::new();
     let mut codeword_bytes = BTreeMap::new();
+    let mut rate_aware: BTreeMap<String, Vec<_>> = BTreeMap::new();
     for m in &methods {
         let c = m.model.details.config;
         let CodecNet::Vq(net) = &m.model.net else {
@@ -349,6 +290,25 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
             psnr_db: p / n,
             ms_ssim: s / n,
         });
+        for &t in &args.rate_tolerances {
+            let point = super::eval_codewords::rate_aware(
+                net,
+                bits,
+                &stream,
+                args.keyframe_interval,
+                t,
+                || {},
+            )?;
+            bar.inc(1);
+            rd.entry(RATE_AWARE.into()).or_default().push(RdPoint {
+                label: format!("{}-t{t}", m.name),
+                bytes_per_frame: point.bytes_per_frame,
+                bpp: point.bytes_per_frame * 8.0 / pixels,
+                psnr_db: point.psnr_db,
+                ms_ssim: point.ms_ssim,
+            });
+            rate_aware.entry(m.name.clone()).or_default().push(point);
+        }
     }
     for &q in &args.jpeg_qualities {
         let (mut p, mut s, mut bytes) = (0.0, 0.0, 0.0);
@@ -379,6 +339,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         .get("ours")
         .map(|v| {
             v.iter()
+                .chain(rd.get(RATE_AWARE).into_iter().flatten())
                 .map(|p| super::eval_report::H264Ratio {
                     label: p.label.clone(),
                     psnr_db: p.psnr_db,
@@ -446,6 +407,23 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
                 .filter(|m| ours.iter().any(|p| p.label == m.name))
                 .map(|m| OperatingPoint::learned(m.name.clone(), &m.dir)),
         );
+        // The rate-aware points of the task's model families (the 8x, the 16x).
+        for m in methods
+            .iter()
+            .filter(|m| ours.iter().any(|p| p.label == m.name))
+        {
+            if m.model.details.config.encoder_widths.is_some() || !m.model.details.config.attention
+            {
+                continue;
+            }
+            for &t in &args.task_rate_tolerances {
+                points.push(OperatingPoint::learned_rate_aware(
+                    format!("{}-t{t}", m.name),
+                    &m.dir,
+                    t,
+                ));
+            }
+        }
         bar.inc_length(points.len() as u64);
         bar.set_message("rate-task: tracking each operating point");
         let inputs = TaskInputs {
@@ -490,6 +468,7 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
         time_vs_size: timing,
         codebook_usage: usage,
         codeword_bytes,
+        rate_aware,
         models: methods
             .iter()
             .map(|m| (m.name.clone(), m.model.manifest.model_id.clone()))

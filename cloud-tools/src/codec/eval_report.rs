@@ -64,6 +64,9 @@ pub struct EvalReport {
     /// Our grids' bytes per frame packed, entropy-coded alone, and as a stream
     /// (the wire's, which `rd` uses), per model.
     pub codeword_bytes: BTreeMap<String, super::eval_codewords::CodewordBytes>,
+    /// Rate-aware code choice: model → its stream at each tolerance (PSNR over
+    /// the whole stream, as H.264's).
+    pub rate_aware: BTreeMap<String, Vec<super::eval_codewords::RateAwarePoint>>,
     pub models: BTreeMap<String, String>,
     /// Rate–task curves: method → operating points with their ATE and mIoU.
     pub task: BTreeMap<String, Vec<super::eval_task::TaskPoint>>,
@@ -321,6 +324,21 @@ impl EvalReport {
                 "{m:<22} {:>8.0} {:>8.0} {:>8.0}\n",
                 c.packed_bytes_per_frame, c.intra_bytes_per_frame, c.stream_bytes_per_frame
             ));
+        }
+        if !self.rate_aware.is_empty() {
+            s.push_str("\nrate-aware code choice, the whole stream: tolerance, bytes/frame, PSNR dB, MS-SSIM, cells moved\n");
+            for (m, pts) in &self.rate_aware {
+                for p in pts {
+                    s.push_str(&format!(
+                        "{m:<22} {:>5} {:>8.0} {:>7.2} {:>7.3} {:>6.1} %\n",
+                        p.tolerance,
+                        p.bytes_per_frame,
+                        p.psnr_db,
+                        p.ms_ssim,
+                        p.cells_moved * 100.0
+                    ));
+                }
+            }
         }
         s.push_str("\ncodebook use on the test frames\n");
         for (m, u) in &self.codebook_usage {

@@ -74,6 +74,14 @@ impl OperatingPoint {
         }
     }
 
+    /// A learned model with rate-aware code choice, under its `rd` label.
+    pub fn learned_rate_aware(label: String, dir: &Path, tolerance: f32) -> Self {
+        let mut p = Self::learned(label, dir);
+        p.method = super::eval_cmd::RATE_AWARE;
+        p.learned.rate_tolerance = tolerance;
+        p
+    }
+
     fn of(method: &'static str, label: String, codec: TrackCodec) -> Self {
         Self {
             method,

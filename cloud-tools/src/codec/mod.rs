@@ -2,6 +2,7 @@
 //! to ONNX ([`export`], `export`) and the comparison with the baselines (`eval`,
 //! [`eval_cmd`]).
 
+mod eval_args;
 pub mod eval_cmd;
 mod eval_codewords;
 mod eval_h264;

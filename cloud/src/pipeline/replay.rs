@@ -58,6 +58,11 @@ pub struct LearnedArgs {
     /// Channel SNR the learned codec encodes and decodes at, in dB.
     #[arg(long, default_value_t = 20.0)]
     pub snr_db: f32,
+    /// Rate-aware code choice, as `semlink-edge stream --rate-tolerance`: a cell
+    /// takes a code the grid coder sends cheaply when it is within this many of
+    /// the frame's mean quantization errors of its nearest (0: the nearest).
+    #[arg(long, default_value_t = semlink_rgbd::color::codeword_choice::DEFAULT_RATE_TOLERANCE)]
+    pub rate_tolerance: f32,
 }
 
 impl Default for LearnedArgs {
@@ -65,6 +70,7 @@ impl Default for LearnedArgs {
         Self {
             codec_model: None,
             snr_db: 20.0,
+            rate_tolerance: semlink_rgbd::color::codeword_choice::DEFAULT_RATE_TOLERANCE,
         }
     }
 }
@@ -105,8 +111,9 @@ impl ColourPath {
             ),
             TrackCodec::Learned => {
                 let dir = learned.model_dir()?;
-                let rt = LearnedRoundTrip::load(&dir, learned.snr_db)?;
-                tracing::info!(model = %rt.model().model_id, dir = %dir.display(), snr_db = learned.snr_db, "learned colour round trip");
+                let rt = LearnedRoundTrip::load(&dir, learned.snr_db)?
+                    .with_rate_tolerance(learned.rate_tolerance)?;
+                tracing::info!(model = %rt.model().model_id, dir = %dir.display(), snr_db = learned.snr_db, rate_tolerance = learned.rate_tolerance, "learned colour round trip");
                 Round::Learned(Box::new(rt))
             }
             TrackCodec::H264 => Round::H264(Box::new(

@@ -16,12 +16,19 @@
 //! of a bit per cell; like H.264's P frames they decode only on top of the
 //! frame before them.
 //!
+//! A stream's temporal grids go on with the adaptive contexts the frame before
+//! ended with (flag bit 1), so that a frame of few literals, which rate-aware
+//! code choice ([`super::codeword_choice`]) makes common, does not pay to
+//! relearn them.
+//!
 //! Layout: byte 0 version ([`RC_FORMAT_VERSION`]), 1 bits per index, 2..4 grid
-//! width (u16 LE), 4..6 height, 6 flags (bit 0: temporal), 7 and 8 the shift
+//! width (u16 LE), 4..6 height, 6 flags (bit 0: temporal, bit 1: contexts
+//! carried), 7 and 8 the shift
 //! in cells (x, y; i8), then the range coder's bytes.
 
 use semlink_proto::codewords::{CodewordGrid, MAX_BITS};
 
+use super::codeword_choice::{RateChoice, MAX_RATE_TOLERANCE};
 use crate::range_coder::{Bit, Decoder, Encoder};
 
 /// The format version byte of an entropy-coded grid.
@@ -29,6 +36,8 @@ pub const RC_FORMAT_VERSION: u8 = 2;
 /// Header bytes before the range coder's.
 pub const RC_HEADER_BYTES: usize = 9;
 const FLAG_TEMPORAL: u8 = 1;
+/// The contexts go on from the reference frame's (temporal grids only).
+const FLAG_CARRIED: u8 = 2;
 /// The largest global shift, in cells, a temporal grid names.
 pub const MAX_SHIFT: i8 = 4;
 
@@ -45,6 +54,8 @@ pub enum CodewordRcError {
     },
     #[error("a temporal grid needs the previous frame's grid, which was not decoded")]
     ReferenceLost,
+    #[error("this grid goes on from the previous frame's coding contexts, which this decoder does not have (decode the run in order)")]
+    ContextsLost,
     #[error("entropy-coded grid truncated: the range coder ran past its {0} bytes")]
     Truncated(usize),
     #[error("unknown grid flags {0:#04x}")]
@@ -53,23 +64,31 @@ pub enum CodewordRcError {
     Shift(i8, i8),
 }
 
-/// The contexts, fresh for every frame (so a frame decodes from its bytes and
-/// its reference alone).
-struct Model {
-    /// Context: the outcome at the cell to the left and at the cell above.
-    same_as_previous: [Bit; 9],
+/// The contexts: fresh for an intra grid; a temporal grid flagged
+/// [`FLAG_CARRIED`] goes on from those its reference frame ended with (a
+/// run's grids decode in order anyway), so a sparse frame of few literals
+/// does not relearn the literal tree from nothing.
+#[derive(Clone)]
+pub(crate) struct Model {
+    /// Context: the outcome at the reference cell in the frame before (carried
+    /// contexts only: a still region stays still), at the cell to the left
+    /// and at the cell above.
+    same_as_previous: [Bit; 27],
     same_as_left: [Bit; 2],
     same_as_up: Bit,
     tree: Vec<Bit>,
+    /// This frame's temporal outcome per cell, the next one's context.
+    outcomes: Vec<u8>,
 }
 
 impl Model {
     fn new(bits: u8) -> Self {
         Self {
-            same_as_previous: [Bit::default(); 9],
+            same_as_previous: [Bit::default(); 27],
             same_as_left: [Bit::default(); 2],
             same_as_up: Bit::default(),
             tree: vec![Bit::default(); 1usize << bits],
+            outcomes: Vec::new(),
         }
     }
 }
@@ -126,10 +145,13 @@ fn code_cells(
     previous: Option<Reference<'_>>,
     model: &mut Model,
     out: &mut Vec<u16>,
-    mut flag: impl FnMut(&mut Bit, u16, usize) -> bool,
+    mut flag: impl FnMut(&mut Bit, &[Bit], u16, usize) -> bool,
     mut literal: impl FnMut(&mut [Bit], usize) -> u16,
 ) {
     let mut outcomes = vec![NO_FLAG; width];
+    // The frame before's outcomes (empty when the contexts are fresh).
+    let before = std::mem::take(&mut model.outcomes);
+    let mut now = vec![NO_FLAG; width * height];
     for y in 0..height {
         let mut left_outcome = NO_FLAG;
         for (x, above) in outcomes.iter_mut().enumerate() {
@@ -137,17 +159,24 @@ fn code_cells(
             let left = (x > 0).then(|| out[i - 1]);
             let up = (y > 0).then(|| out[i - width]);
             let mut refused: [Option<u16>; 2] = [None; 2];
-            let reference = previous.and_then(|(prev, (dx, dy))| {
+            let source = previous.and_then(|(_, (dx, dy))| {
                 let (sx, sy) = (x as i64 + i64::from(dx), y as i64 + i64::from(dy));
                 ((0..width as i64).contains(&sx) && (0..height as i64).contains(&sy))
-                    .then(|| prev[sy as usize * width + sx as usize])
+                    .then(|| sy as usize * width + sx as usize)
             });
+            let reference = previous.zip(source).map(|((prev, _), j)| prev[j]);
             let up_outcome = std::mem::replace(above, NO_FLAG);
             if let Some(p) = reference {
-                let ctx = usize::from(left_outcome) * 3 + usize::from(up_outcome);
-                let same = flag(&mut model.same_as_previous[ctx], p, i);
+                let was = source
+                    .and_then(|j| before.get(j))
+                    .copied()
+                    .unwrap_or(NO_FLAG);
+                let ctx =
+                    usize::from(was) * 9 + usize::from(left_outcome) * 3 + usize::from(up_outcome);
+                let same = flag(&mut model.same_as_previous[ctx], &model.tree, p, i);
                 *above = if same { REPEATED } else { CHANGED };
                 left_outcome = *above;
+                now[i] = *above;
                 if same {
                     out.push(p);
                     continue;
@@ -158,14 +187,14 @@ fn code_cells(
             }
             if let Some(l) = left.filter(|l| refused[0] != Some(*l)) {
                 let ctx = usize::from(up == Some(l));
-                if flag(&mut model.same_as_left[ctx], l, i) {
+                if flag(&mut model.same_as_left[ctx], &model.tree, l, i) {
                     out.push(l);
                     continue;
                 }
                 refused[1] = Some(l);
             }
             if let Some(u) = up.filter(|u| !refused.contains(&Some(*u))) {
-                if flag(&mut model.same_as_up, u, i) {
+                if flag(&mut model.same_as_up, &model.tree, u, i) {
                     out.push(u);
                     continue;
                 }
@@ -173,20 +202,47 @@ fn code_cells(
             out.push(literal(&mut model.tree, i));
         }
     }
+    model.outcomes = now;
 }
 
 /// Codes `grid`, against `previous` (the frame before, same shape) when given.
 pub fn encode(grid: &CodewordGrid, previous: Option<&CodewordGrid>) -> Vec<u8> {
-    let previous =
-        previous.filter(|p| (p.width, p.height, p.bits) == (grid.width, grid.height, grid.bits));
+    let (data, sent, _) = encode_with(grid, previous.map(|p| (p, None)), None);
+    debug_assert_eq!(&sent, grid);
+    data
+}
+
+/// Codes `nearest` against `previous` (the reference and, to carry, the
+/// contexts it ended with), moving cells to cheaper codes where `choice`
+/// allows; the bytes, the grid they decode to (the next frame's reference)
+/// and the contexts they end with.
+pub(crate) fn encode_with(
+    nearest: &CodewordGrid,
+    previous: Option<(&CodewordGrid, Option<&Model>)>,
+    choice: Option<&RateChoice<'_>>,
+) -> (Vec<u8>, CodewordGrid, Model) {
+    let grid = nearest;
+    let previous = previous
+        .filter(|(p, _)| (p.width, p.height, p.bits) == (grid.width, grid.height, grid.bits));
+    let carried = previous
+        .and_then(|(_, m)| m)
+        .filter(|m| m.tree.len() == 1usize << grid.bits);
+    let previous = previous.map(|(p, _)| p);
     let shift = previous.map_or((0, 0), |p| best_shift(grid, p));
     let mut out = vec![RC_FORMAT_VERSION, grid.bits];
     out.extend(grid.width.to_le_bytes());
     out.extend(grid.height.to_le_bytes());
-    out.push(if previous.is_some() { FLAG_TEMPORAL } else { 0 });
+    out.push(match (previous, carried) {
+        (Some(_), Some(_)) => FLAG_TEMPORAL | FLAG_CARRIED,
+        (Some(_), None) => FLAG_TEMPORAL,
+        (None, _) => 0,
+    });
     out.extend([shift.0 as u8, shift.1 as u8]);
     let enc = std::cell::RefCell::new(Encoder::new(out));
-    let mut model = Model::new(grid.bits);
+    let mut model = match (previous, carried) {
+        (Some(_), Some(m)) => m.clone(),
+        _ => Model::new(grid.bits),
+    };
     let (w, h, bits) = (usize::from(grid.width), usize::from(grid.height), grid.bits);
     let mut decided = Vec::with_capacity(w * h);
     // The encoder knows each cell's value; `code_cells` asks about it cell by cell.
@@ -197,13 +253,19 @@ pub fn encode(grid: &CodewordGrid, previous: Option<&CodewordGrid>) -> Vec<u8> {
         previous.map(|p| (p.indices.as_slice(), shift)),
         &mut model,
         &mut decided,
-        |p, candidate, cell| {
-            let same = candidate == value[cell];
+        |p, tree, candidate, cell| {
+            let same = match choice {
+                Some(c) => c.accepts(cell, value[cell], candidate, *p, tree, bits),
+                None => candidate == value[cell],
+            };
             enc.borrow_mut().bit(p, same);
             same
         },
         |tree, cell| {
-            let v = value[cell];
+            let v = match choice {
+                Some(c) => c.cheapest_literal(cell, value[cell], tree, bits),
+                None => value[cell],
+            };
             let mut node = 1usize;
             for b in (0..bits).rev() {
                 let bit = (v >> b) & 1 == 1;
@@ -213,8 +275,11 @@ pub fn encode(grid: &CodewordGrid, previous: Option<&CodewordGrid>) -> Vec<u8> {
             v
         },
     );
-    debug_assert_eq!(decided, grid.indices);
-    enc.into_inner().finish()
+    let sent = CodewordGrid {
+        indices: decided,
+        ..grid.clone()
+    };
+    (enc.into_inner().finish(), sent, model)
 }
 
 /// Decodes a grid of the model's `expected` shape (width, height, bits); a
@@ -225,6 +290,16 @@ pub fn decode(
     expected: (u16, u16, u8),
     previous: Option<&CodewordGrid>,
 ) -> Result<CodewordGrid, CodewordRcError> {
+    decode_with(data, expected, previous.map(|p| (p, None))).map(|(grid, _)| grid)
+}
+
+/// [`decode`], with the contexts the reference ended with for a grid that
+/// carries them; also gives the contexts this one ends with.
+fn decode_with(
+    data: &[u8],
+    expected: (u16, u16, u8),
+    previous: Option<(&CodewordGrid, Option<&Model>)>,
+) -> Result<(CodewordGrid, Model), CodewordRcError> {
     if data.len() < RC_HEADER_BYTES {
         return Err(CodewordRcError::NoHeader(data.len()));
     }
@@ -240,7 +315,8 @@ pub fn decode(
         return Err(CodewordRcError::Shape { found, expected });
     }
     let flags = data[6];
-    if flags & !FLAG_TEMPORAL != 0 {
+    let carries = flags & FLAG_CARRIED != 0;
+    if flags & !(FLAG_TEMPORAL | FLAG_CARRIED) != 0 || (carries && flags & FLAG_TEMPORAL == 0) {
         return Err(CodewordRcError::Flags(flags));
     }
     let shift = (data[7] as i8, data[8] as i8);
@@ -249,18 +325,25 @@ pub fn decode(
     if shift.0.unsigned_abs() > limit || shift.1.unsigned_abs() > limit {
         return Err(CodewordRcError::Shift(shift.0, shift.1));
     }
+    let (w, h, bits) = (usize::from(found.0), usize::from(found.1), found.2);
+    let previous = previous.filter(|(p, _)| (p.width, p.height, p.bits) == expected);
+    let mut model = Model::new(bits);
+    if carries {
+        // A tree of another size would be read out of bounds: not this stream's.
+        let m = previous
+            .and_then(|(_, m)| m)
+            .filter(|m| m.tree.len() == 1usize << bits)
+            .ok_or(CodewordRcError::ContextsLost)?;
+        model = m.clone();
+    }
     let previous = if flags & FLAG_TEMPORAL != 0 {
-        let p = previous
-            .filter(|p| (p.width, p.height, p.bits) == expected)
-            .ok_or(CodewordRcError::ReferenceLost)?;
+        let (p, _) = previous.ok_or(CodewordRcError::ReferenceLost)?;
         Some((p.indices.as_slice(), shift))
     } else {
         None
     };
-    let (w, h, bits) = (usize::from(found.0), usize::from(found.1), found.2);
     let body = &data[RC_HEADER_BYTES..];
     let dec = std::cell::RefCell::new(Decoder::new(body));
-    let mut model = Model::new(bits);
     let mut indices = Vec::with_capacity(w * h);
     code_cells(
         w,
@@ -268,7 +351,7 @@ pub fn decode(
         previous,
         &mut model,
         &mut indices,
-        |p, _, _| dec.borrow_mut().bit(p),
+        |p, _, _, _| dec.borrow_mut().bit(p),
         |tree, _| {
             let mut node = 1usize;
             for _ in 0..bits {
@@ -281,114 +364,17 @@ pub fn decode(
     if dec.borrow().overrun() {
         return Err(CodewordRcError::Truncated(body.len()));
     }
-    Ok(CodewordGrid {
+    let grid = CodewordGrid {
         width: found.0,
         height: found.1,
         bits,
         indices,
-    })
+    };
+    Ok((grid, model))
 }
 
-/// The edge's side of a grid stream: each frame's grid coded against the one
-/// before it, an intra grid (a keyframe) every `keyframe_interval` frames and
-/// whenever one is asked for.
-pub struct GridStreamEncoder {
-    previous: Option<CodewordGrid>,
-    keyframe_interval: u32,
-    since_keyframe: u32,
-}
-
-impl GridStreamEncoder {
-    /// `keyframe_interval` 0: only the first frame and those asked for are intra.
-    pub fn new(keyframe_interval: u32) -> Self {
-        Self {
-            previous: None,
-            keyframe_interval,
-            since_keyframe: 0,
-        }
-    }
-
-    /// The next grid is coded on its own.
-    pub fn request_keyframe(&mut self) {
-        self.previous = None;
-    }
-
-    pub fn encode(&mut self, grid: CodewordGrid) -> Vec<u8> {
-        let due = self.keyframe_interval > 0 && self.since_keyframe >= self.keyframe_interval;
-        if due {
-            self.previous = None;
-        }
-        let data = encode(&grid, self.previous.as_ref());
-        self.since_keyframe = if is_temporal(&data) == Some(true) {
-            self.since_keyframe + 1
-        } else {
-            1
-        };
-        self.previous = Some(grid);
-        data
-    }
-}
-
-/// The cloud's side: a run's grids in sequence order. Reads the plain
-/// bit-packed format too (it references nothing).
-#[derive(Default)]
-pub struct GridStreamDecoder {
-    /// The last grid decoded, its frame's sequence and payload, while the chain holds.
-    previous: Option<(u64, Vec<u8>, CodewordGrid)>,
-}
-
-/// Why a grid of a stream did not decode.
-#[derive(Debug, PartialEq, Eq, thiserror::Error)]
-pub enum GridStreamError {
-    /// A temporal grid whose reference (the frame before) was not decoded.
-    #[error("frame {sequence}'s codeword grid needs frame {needed}'s, which was not decoded: waiting for a keyframe")]
-    ReferenceLost { sequence: u64, needed: u64 },
-    #[error(transparent)]
-    Rc(#[from] CodewordRcError),
-    #[error(transparent)]
-    Packed(#[from] semlink_proto::codewords::CodewordError),
-}
-
-impl GridStreamDecoder {
-    /// Frame `sequence`'s grid, of the model's `expected` (width, height, bits).
-    /// Any failure breaks the chain until the next intra grid.
-    pub fn decode(
-        &mut self,
-        data: &[u8],
-        expected: (u16, u16, u8),
-        sequence: u64,
-    ) -> Result<CodewordGrid, GridStreamError> {
-        let previous = self.previous.take();
-        // The frame just decoded, sent again byte for byte after a RETRY: its
-        // grid, not a decode against itself.
-        if let Some((s, payload, g)) = &previous {
-            if *s == sequence && payload.as_slice() == data {
-                let grid = g.clone();
-                self.previous = previous;
-                return Ok(grid);
-            }
-        }
-        let grid = if data.first() == Some(&semlink_proto::codewords::FORMAT_VERSION) {
-            CodewordGrid::unpack(data)?
-        } else {
-            let reference = previous
-                .as_ref()
-                .filter(|(s, ..)| sequence.checked_sub(1) == Some(*s))
-                .map(|(.., g)| g);
-            match decode(data, expected, reference) {
-                Err(CodewordRcError::ReferenceLost) => {
-                    return Err(GridStreamError::ReferenceLost {
-                        sequence,
-                        needed: sequence.saturating_sub(1),
-                    })
-                }
-                other => other?,
-            }
-        };
-        self.previous = Some((sequence, data.to_vec(), grid.clone()));
-        Ok(grid)
-    }
-}
+mod stream;
+pub use stream::{GridStreamDecoder, GridStreamEncoder, GridStreamError};
 
 #[cfg(test)]
 mod tests;

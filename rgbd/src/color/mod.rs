@@ -2,6 +2,7 @@
 //!
 //! The learned semantic codec plugs into the same [`ColorCodec`] trait.
 
+pub mod codeword_choice;
 pub mod codeword_rc;
 pub mod h264;
 mod jpeg;

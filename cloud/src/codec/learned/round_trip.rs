@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use image::RgbImage;
 use semlink_encoder::runner::OnnxEncoder;
+use semlink_rgbd::color::codeword_choice::CodeDistances;
 use semlink_rgbd::color::codeword_rc::{GridStreamDecoder, GridStreamEncoder};
 
 use super::LearnedModel;
@@ -54,6 +55,16 @@ impl LearnedRoundTrip {
         })
     }
 
+    /// Rate-aware code choice at `tolerance`, as the edge's `--rate-tolerance`.
+    pub fn with_rate_tolerance(mut self, tolerance: f32) -> CloudResult<Self> {
+        let stream = GridStreamEncoder::new(semlink_rgbd::color::DEFAULT_KEYFRAME_INTERVAL)
+            .with_rate_tolerance(tolerance)
+            .map_err(|e| CloudError::Internal(format!("--rate-tolerance: {e}")))?;
+        self.stream.0 = stream;
+        self.encoder = None;
+        Ok(self)
+    }
+
     pub fn model(&self) -> &Arc<LearnedModel> {
         &self.model
     }
@@ -68,7 +79,7 @@ impl LearnedRoundTrip {
         let planned = self.encoder.as_ref().map(OnnxEncoder::input_size);
         if planned != Some((w, h)) {
             let id = &self.model.model_id;
-            let enc = OnnxEncoder::from_bytes(&self.onnx, w, h)
+            let enc = OnnxEncoder::from_bytes_with(&self.onnx, w, h, self.stream.0.chooses_codes())
                 .map_err(|e| CloudError::Internal(format!("model {id}: edge half: {e}")))?;
             let k = self.model.config.codebook_size as usize;
             if enc.codebook_size() != k {
@@ -94,11 +105,28 @@ impl LearnedRoundTrip {
     /// The edge's payload for the next frame of the stream.
     pub fn encode(&mut self, rgb: &RgbImage) -> CloudResult<Vec<u8>> {
         let snr_db = self.snr_db;
-        let grid = self
+        let fail =
+            |e: &dyn std::fmt::Display| CloudError::Internal(format!("encoding a frame: {e}"));
+        if !self.stream.0.chooses_codes() {
+            let grid = self
+                .encoder(rgb.width(), rgb.height())?
+                .encode_image(rgb, snr_db)
+                .map_err(|e| fail(&e))?;
+            return Ok(self.stream.0.encode(grid));
+        }
+        let (grid, d) = self
             .encoder(rgb.width(), rgb.height())?
-            .encode_image(rgb, snr_db)
-            .map_err(|e| CloudError::Internal(format!("encoding a frame: {e}")))?;
-        Ok(self.stream.0.encode(grid))
+            .encode_image_with_distances(rgb, snr_db)
+            .map_err(|e| fail(&e))?;
+        let distances = CodeDistances {
+            by_code: &d.by_code,
+            cells: grid.indices.len(),
+            mean_error: d.mean_error,
+        };
+        self.stream
+            .0
+            .encode_choosing(grid, Some(&distances))
+            .map_err(|e| fail(&e))
     }
 
     /// The next frame of the stream as the cloud receives it from an edge of this model.

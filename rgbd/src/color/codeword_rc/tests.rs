@@ -157,3 +157,47 @@ fn a_stream_keyframes_on_its_interval_and_on_request() {
         grids[0]
     );
 }
+
+#[test]
+fn a_stream_carries_its_contexts_and_only_an_in_order_decoder_has_them() {
+    // Sparse changes, as rate-aware choice leaves: frame i moves a few cells.
+    let base = grid(40, 30, 8, 0);
+    let grids: Vec<CodewordGrid> = (0..6u16)
+        .map(|i| {
+            let mut g = base.clone();
+            for c in 0..20 {
+                let cell = (usize::from(i) * 97 + c * 53) % g.indices.len();
+                g.indices[cell] = (i * 31 + c as u16 * 7) % 256;
+            }
+            g
+        })
+        .collect();
+    let mut enc = GridStreamEncoder::new(0);
+    let coded: Vec<Vec<u8>> = grids.iter().map(|g| enc.encode(g.clone())).collect();
+    assert_eq!(coded[0][6], 0, "intra: fresh contexts");
+    assert!(coded[1..]
+        .iter()
+        .all(|d| d[6] == FLAG_TEMPORAL | FLAG_CARRIED));
+    let mut dec = GridStreamDecoder::default();
+    for (i, d) in coded.iter().enumerate() {
+        assert_eq!(dec.decode(d, (40, 30, 8), i as u64 + 1).unwrap(), grids[i]);
+    }
+    // Carrying pays: the same frames each coded with fresh contexts cost more.
+    let fresh: usize = (1..grids.len())
+        .map(|i| encode(&grids[i], Some(&grids[i - 1])).len())
+        .sum();
+    let carried: usize = coded[1..].iter().map(Vec::len).sum();
+    assert!(carried < fresh, "carried {carried} B, fresh {fresh} B");
+    // Without the reference's contexts (decoded alone) it is refused, not misread.
+    assert_eq!(
+        decode(&coded[2], (40, 30, 8), Some(&grids[1])),
+        Err(CodewordRcError::ContextsLost)
+    );
+    // "Carried" on an intra grid is a malformed header.
+    let mut bad = coded[0].clone();
+    bad[6] = FLAG_CARRIED;
+    assert_eq!(
+        decode(&bad, (40, 30, 8), None),
+        Err(CodewordRcError::Flags(FLAG_CARRIED))
+    );
+}
