@@ -120,6 +120,10 @@ fn eval_prints_the_named_figures() {
         "50",
         "--task-h264-qps",
         "30",
+        "--rate-tolerances",
+        "3",
+        "--task-rate-tolerances",
+        "3",
         "--out",
         path_str(&out),
     ]));
@@ -147,10 +151,31 @@ fn eval_prints_the_named_figures() {
     let per_point = report["h264_ratio_per_point"]
         .as_array()
         .expect("h264 ratios");
+    let rate_aware = report["rd"]["ours-rate-aware"]
+        .as_array()
+        .expect("rd.ours-rate-aware");
     assert_eq!(
         per_point.len(),
-        report["rd"]["ours"].as_array().map_or(0, Vec::len)
+        report["rd"]["ours"].as_array().map_or(0, Vec::len) + rate_aware.len()
     );
+    // Rate-aware choice: one point per VQ model, fewer bytes than its plain stream.
+    let plain = report["codeword_bytes"]
+        .as_object()
+        .expect("codeword_bytes");
+    assert_eq!(rate_aware.len(), plain.len());
+    for (m, c) in plain {
+        let point = &report["rate_aware"][m][0];
+        assert_eq!(point["tolerance"].as_f64(), Some(3.0), "{m}");
+        let (cheap, full) = (
+            point["bytes_per_frame"].as_f64().unwrap_or(f64::MAX),
+            c["stream_bytes_per_frame"].as_f64().unwrap_or(0.0),
+        );
+        assert!(cheap < full, "{m}: {cheap} B with choice, {full} B without");
+        assert!(
+            point["psnr_db"].as_f64().unwrap_or(0.0) > 10.0,
+            "{m}: {point}"
+        );
+    }
     // Against H.264's smallest stream, qp 46's here.
     for p in per_point {
         let (ratio, ours) = (
@@ -183,6 +208,11 @@ fn eval_prints_the_named_figures() {
     assert_eq!(task["h264"][0]["label"], "qp30");
     assert!(task["h264"][0]["bytes_per_frame"].as_f64().unwrap_or(0.0) > 0.0);
     assert!(task["ours"].as_array().map_or(0, Vec::len) >= 2, "{task}");
+    let cheap = task["ours-rate-aware"]
+        .as_array()
+        .expect("task.ours-rate-aware");
+    assert!(!cheap.is_empty(), "{task}");
+    assert!(cheap[0]["ate_rmse_m"].as_f64().is_some(), "{}", cheap[0]);
     for m in ["ours", "jpeg-q90", "vq-vae", "deep-jscc"] {
         assert!(
             report["encode_ms_640x480"][m].as_f64().unwrap_or(0.0) > 0.0,
