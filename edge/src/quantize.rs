@@ -9,7 +9,6 @@ use std::path::Path;
 use image::RgbImage;
 use semlink_encoder::OnnxEncoder;
 use semlink_proto::pb::{ColorCodec as ColorCodecId, ColorPayload};
-use semlink_rgbd::color::codeword_choice::CodeDistances;
 use semlink_rgbd::color::codeword_rc::GridStreamEncoder;
 use semlink_rgbd::color::ColorCodec;
 use semlink_rgbd::{RgbdError, RgbdResult};
@@ -120,30 +119,13 @@ impl ColorCodec for LearnedColorCodec {
     }
 
     fn encode(&mut self, rgb: &RgbImage) -> RgbdResult<ColorPayload> {
-        let fail = |why: String| RgbdError::ColorCodec {
-            codec: format!("learned-{}", self.model_id),
-            why,
-        };
-        let data = if self.stream.chooses_codes() {
-            let (grid, d) = self
-                .encoder
-                .encode_image_with_distances(rgb, self.snr_db)
-                .map_err(|e| fail(e.to_string()))?;
-            let distances = CodeDistances {
-                by_code: &d.by_code,
-                cells: grid.indices.len(),
-                mean_error: d.mean_error,
-            };
-            self.stream
-                .encode_choosing(grid, Some(&distances))
-                .map_err(|e| fail(e.to_string()))?
-        } else {
-            let grid = self
-                .encoder
-                .encode_image(rgb, self.snr_db)
-                .map_err(|e| fail(e.to_string()))?;
-            self.stream.encode(grid)
-        };
+        let data = self
+            .encoder
+            .encode_into_stream(&mut self.stream, rgb, self.snr_db)
+            .map_err(|e| RgbdError::ColorCodec {
+                codec: format!("learned-{}", self.model_id),
+                why: e.to_string(),
+            })?;
         Ok(ColorPayload {
             codec: ColorCodecId::LearnedVq as i32,
             data,

@@ -41,6 +41,8 @@ pub enum EncoderError {
         expected: usize,
         found: usize,
     },
+    #[error("rate-aware code choice: {0}")]
+    CodeChoice(String),
     #[error("snr_db must be finite, got {0}")]
     Snr(f32),
     #[error(

@@ -4,6 +4,8 @@
 
 use image::RgbImage;
 use semlink_proto::codewords::CodewordGrid;
+use semlink_rgbd::color::codeword_choice::CodeDistances;
+use semlink_rgbd::color::codeword_rc::GridStreamEncoder;
 use tract_onnx::prelude::*;
 
 use super::{graph_err, OnnxEncoder};
@@ -114,5 +116,29 @@ impl OnnxEncoder {
     ) -> EncoderResult<(CodewordGrid, CodeDistanceMap)> {
         self.check_size(rgb)?;
         self.encode_with_distances(rgb.as_raw(), snr_db)
+    }
+}
+
+impl OnnxEncoder {
+    /// The next payload of `stream` for `rgb`: the frame's nearest codes, moved
+    /// to cheaper ones when the stream makes the rate-aware choice.
+    pub fn encode_into_stream(
+        &self,
+        stream: &mut GridStreamEncoder,
+        rgb: &RgbImage,
+        snr_db: f32,
+    ) -> EncoderResult<Vec<u8>> {
+        if !stream.chooses_codes() {
+            return Ok(stream.encode(self.encode_image(rgb, snr_db)?));
+        }
+        let (grid, d) = self.encode_image_with_distances(rgb, snr_db)?;
+        let distances = CodeDistances {
+            by_code: &d.by_code,
+            cells: grid.indices.len(),
+            mean_error: d.mean_error,
+        };
+        stream
+            .encode_choosing(grid, Some(&distances))
+            .map_err(|e| EncoderError::CodeChoice(e.to_string()))
     }
 }

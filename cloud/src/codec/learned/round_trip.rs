@@ -8,7 +8,6 @@ use std::sync::Arc;
 
 use image::RgbImage;
 use semlink_encoder::runner::OnnxEncoder;
-use semlink_rgbd::color::codeword_choice::CodeDistances;
 use semlink_rgbd::color::codeword_rc::{GridStreamDecoder, GridStreamEncoder};
 
 use super::LearnedModel;
@@ -105,28 +104,14 @@ impl LearnedRoundTrip {
     /// The edge's payload for the next frame of the stream.
     pub fn encode(&mut self, rgb: &RgbImage) -> CloudResult<Vec<u8>> {
         let snr_db = self.snr_db;
-        let fail =
-            |e: &dyn std::fmt::Display| CloudError::Internal(format!("encoding a frame: {e}"));
-        if !self.stream.0.chooses_codes() {
-            let grid = self
-                .encoder(rgb.width(), rgb.height())?
-                .encode_image(rgb, snr_db)
-                .map_err(|e| fail(&e))?;
-            return Ok(self.stream.0.encode(grid));
-        }
-        let (grid, d) = self
-            .encoder(rgb.width(), rgb.height())?
-            .encode_image_with_distances(rgb, snr_db)
-            .map_err(|e| fail(&e))?;
-        let distances = CodeDistances {
-            by_code: &d.by_code,
-            cells: grid.indices.len(),
-            mean_error: d.mean_error,
-        };
-        self.stream
-            .0
-            .encode_choosing(grid, Some(&distances))
-            .map_err(|e| fail(&e))
+        self.encoder(rgb.width(), rgb.height())?;
+        let encoder = self
+            .encoder
+            .as_ref()
+            .ok_or_else(|| CloudError::Internal("no edge encoder".into()))?;
+        encoder
+            .encode_into_stream(&mut self.stream.0, rgb, snr_db)
+            .map_err(|e| CloudError::Internal(format!("encoding a frame: {e}")))
     }
 
     /// The next frame of the stream as the cloud receives it from an edge of this model.
