@@ -194,7 +194,7 @@ pub fn run(dump: &TumDump, opts: &BenchOptions) -> EdgeResult<BenchReport> {
         for (model, codec, s) in &mut learned {
             let codec = match codec {
                 Some(c) => c,
-                slot => slot.insert(LearnedColorCodec::with_rate_tolerance(
+                slot => slot.insert(LearnedColorCodec::new(
                     model,
                     width,
                     height,

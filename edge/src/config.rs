@@ -269,13 +269,8 @@ impl EdgeConfig {
         if !self.encode.snr_db.is_finite() {
             return Err("encode.snr_db must be a finite number of dB".into());
         }
-        let max = semlink_rgbd::color::codeword_choice::MAX_RATE_TOLERANCE;
-        if !(0.0..=max).contains(&self.encode.rate_tolerance) {
-            return Err(format!(
-                "encode.rate_tolerance must be within 0..={max}, got {}",
-                self.encode.rate_tolerance
-            ));
-        }
+        semlink_rgbd::color::codeword_choice::check_rate_tolerance(self.encode.rate_tolerance)
+            .map_err(|e| format!("encode.rate_tolerance: {e}"))?;
         if !self.model.sha256.is_empty()
             && (self.model.sha256.len() != 64
                 || !self.model.sha256.bytes().all(|b| b.is_ascii_hexdigit()))

@@ -60,14 +60,8 @@ pub fn make_color_codec(s: &ColorSettings<'_>) -> EdgeResult<Box<dyn ColorCodec>
                 )
             })?;
             Box::new(
-                LearnedColorCodec::with_rate_tolerance(
-                    model,
-                    s.width,
-                    s.height,
-                    s.snr_db,
-                    s.rate_tolerance,
-                )?
-                .with_keyframe_interval(s.keyframe_interval),
+                LearnedColorCodec::new(model, s.width, s.height, s.snr_db, s.rate_tolerance)?
+                    .with_keyframe_interval(s.keyframe_interval),
             )
         }
     })

@@ -25,20 +25,10 @@ pub struct LearnedColorCodec {
 
 impl LearnedColorCodec {
     /// The verified model's encoder, planned for `width x height` frames,
-    /// encoding for a channel of `snr_db`.
-    pub fn new(model: &LocalModel, width: u32, height: u32, snr_db: f32) -> EdgeResult<Self> {
-        Self::from_file(
-            &model.manifest.model_id,
-            &model.encoder_path,
-            width,
-            height,
-            snr_db,
-        )
-    }
-
-    /// [`new`](Self::new) with rate-aware code choice at `rate_tolerance`
-    /// (`semlink_rgbd::color::codeword_choice`; 0: the nearest codes).
-    pub fn with_rate_tolerance(
+    /// encoding for a channel of `snr_db`, with rate-aware code choice at
+    /// `rate_tolerance` (`semlink_rgbd::color::codeword_choice`; 0: the
+    /// nearest codes).
+    pub fn new(
         model: &LocalModel,
         width: u32,
         height: u32,
@@ -54,18 +44,8 @@ impl LearnedColorCodec {
         )
     }
 
-    /// An encoder file, unverified (tests, benchmarks).
-    pub fn from_file(
-        model_id: &str,
-        path: &Path,
-        width: u32,
-        height: u32,
-        snr_db: f32,
-    ) -> EdgeResult<Self> {
-        Self::open(model_id, path, (width, height), snr_db, 0.0)
-    }
-
-    /// An encoder file, unverified, with rate-aware code choice at `rate_tolerance`.
+    /// An encoder file, unverified (tests, benchmarks), with rate-aware code
+    /// choice at `rate_tolerance`.
     pub fn open(
         model_id: &str,
         path: &Path,
@@ -156,7 +136,7 @@ mod tests {
         let path = dir.path().join("encoder.onnx");
         let weights = synthetic(&SyntheticSpec::small(true), 9);
         std::fs::write(&path, semlink_encoder::to_onnx(&weights).expect("export")).expect("write");
-        let mut codec = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0).expect("codec");
+        let mut codec = LearnedColorCodec::open("m1", &path, (64, 48), 15.0, 0.0).expect("codec");
         assert_eq!(
             (codec.id(), codec.name()),
             (ColorCodecId::LearnedVq, "learned-m1".into())
@@ -192,7 +172,7 @@ mod tests {
         let frames: Vec<RgbImage> = (0..4)
             .map(|i| RgbImage::from_raw(64, 48, test_image(64, 48, 3 + i)).expect("image"))
             .collect();
-        let mut plain = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0).expect("codec");
+        let mut plain = LearnedColorCodec::open("m1", &path, (64, 48), 15.0, 0.0).expect("codec");
         let (mut plain_bytes, mut cheap_bytes) = (0, 0);
         for (i, rgb) in frames.iter().enumerate() {
             plain_bytes += plain.encode(rgb).expect("encode").data.len();
@@ -209,7 +189,7 @@ mod tests {
         assert!(err.to_string().contains("rate_tolerance"), "{err}");
 
         std::fs::write(&path, b"not a model").expect("write");
-        let err = LearnedColorCodec::from_file("m1", &path, 64, 48, 15.0)
+        let err = LearnedColorCodec::open("m1", &path, (64, 48), 15.0, 0.0)
             .err()
             .expect("not onnx");
         assert!(err.to_string().contains("not an ONNX model"), "{err}");

@@ -42,7 +42,7 @@ pub enum EncoderError {
         found: usize,
     },
     #[error("rate-aware code choice: {0}")]
-    CodeChoice(String),
+    CodeChoice(#[from] semlink_rgbd::color::codeword_choice::CodeChoiceError),
     #[error("snr_db must be finite, got {0}")]
     Snr(f32),
     #[error(

@@ -291,14 +291,8 @@ pub fn eval(args: &EvalArgs, progress: bool) -> CloudResult<EvalReport> {
             ms_ssim: s / n,
         });
         for &t in &args.rate_tolerances {
-            let point = super::eval_codewords::rate_aware(
-                net,
-                bits,
-                &stream,
-                args.keyframe_interval,
-                t,
-                || {},
-            )?;
+            let point =
+                super::eval_codewords::rate_aware(net, bits, &stream, args.keyframe_interval, t)?;
             bar.inc(1);
             rd.entry(RATE_AWARE.into()).or_default().push(RdPoint {
                 label: format!("{}-t{t}", m.name),

@@ -114,7 +114,6 @@ pub fn rate_aware(
     stream: &[RgbImage],
     keyframe_interval: u32,
     tolerance: f32,
-    mut tick: impl FnMut(),
 ) -> CloudResult<RateAwarePoint> {
     use semlink_nn::codec::quality::{ms_ssim, psnr};
     use semlink_rgbd::color::codeword_choice::CodeDistances;
@@ -155,7 +154,6 @@ pub fn rate_aware(
         let y = from_tensor(&y);
         p += psnr(&y, &x);
         s += ms_ssim(&y, &x);
-        tick();
     }
     let n = stream.len().max(1) as f64;
     Ok(RateAwarePoint {

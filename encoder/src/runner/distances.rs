@@ -44,7 +44,7 @@ pub(super) fn outlets(model: &InferenceModel) -> EncoderResult<[OutletId; 2]> {
 
 impl OnnxEncoder {
     /// [`encode`](Self::encode), and the frame's code distances; the encoder
-    /// must have been loaded [with them](Self::from_bytes_with_distances).
+    /// must have been loaded [with them](Self::from_bytes_with).
     pub fn encode_with_distances(
         &self,
         rgb: &[u8],
@@ -137,8 +137,6 @@ impl OnnxEncoder {
             cells: grid.indices.len(),
             mean_error: d.mean_error,
         };
-        stream
-            .encode_choosing(grid, Some(&distances))
-            .map_err(|e| EncoderError::CodeChoice(e.to_string()))
+        Ok(stream.encode_choosing(grid, Some(&distances))?)
     }
 }

@@ -50,6 +50,15 @@ pub enum CodeChoiceError {
     Tolerance(f32),
 }
 
+/// `tolerance`, if the choice can take it: within `0..=MAX_RATE_TOLERANCE`.
+pub fn check_rate_tolerance(tolerance: f32) -> Result<f32, CodeChoiceError> {
+    if (0.0..=MAX_RATE_TOLERANCE).contains(&tolerance) {
+        Ok(tolerance)
+    } else {
+        Err(CodeChoiceError::Tolerance(tolerance))
+    }
+}
+
 impl CodeDistances<'_> {
     fn at(&self, cell: usize, code: u16) -> f32 {
         self.by_code[usize::from(code) * self.cells + cell]
@@ -87,9 +96,7 @@ impl<'a> RateChoice<'a> {
         distances: &'a CodeDistances<'a>,
         tolerance: f32,
     ) -> Result<Self, CodeChoiceError> {
-        if !(0.0..=MAX_RATE_TOLERANCE).contains(&tolerance) {
-            return Err(CodeChoiceError::Tolerance(tolerance));
-        }
+        let tolerance = check_rate_tolerance(tolerance)?;
         let cells = nearest.indices.len();
         let codes = 1usize << nearest.bits;
         let used = nearest

@@ -28,7 +28,7 @@
 
 use semlink_proto::codewords::{CodewordGrid, MAX_BITS};
 
-use super::codeword_choice::{RateChoice, MAX_RATE_TOLERANCE};
+use super::codeword_choice::RateChoice;
 use crate::range_coder::{Bit, Decoder, Encoder};
 
 /// The format version byte of an entropy-coded grid.
@@ -224,6 +224,7 @@ pub(crate) fn encode_with(
     let grid = nearest;
     let previous = previous
         .filter(|(p, _)| (p.width, p.height, p.bits) == (grid.width, grid.height, grid.bits));
+    // Only a temporal grid carries contexts (there is none without a reference).
     let carried = previous
         .and_then(|(_, m)| m)
         .filter(|m| m.tree.len() == 1usize << grid.bits);
@@ -232,17 +233,14 @@ pub(crate) fn encode_with(
     let mut out = vec![RC_FORMAT_VERSION, grid.bits];
     out.extend(grid.width.to_le_bytes());
     out.extend(grid.height.to_le_bytes());
-    out.push(match (previous, carried) {
-        (Some(_), Some(_)) => FLAG_TEMPORAL | FLAG_CARRIED,
-        (Some(_), None) => FLAG_TEMPORAL,
-        (None, _) => 0,
+    out.push(match (previous.is_some(), carried.is_some()) {
+        (true, true) => FLAG_TEMPORAL | FLAG_CARRIED,
+        (true, false) => FLAG_TEMPORAL,
+        (false, _) => 0,
     });
     out.extend([shift.0 as u8, shift.1 as u8]);
     let enc = std::cell::RefCell::new(Encoder::new(out));
-    let mut model = match (previous, carried) {
-        (Some(_), Some(m)) => m.clone(),
-        _ => Model::new(grid.bits),
-    };
+    let mut model = carried.cloned().unwrap_or_else(|| Model::new(grid.bits));
     let (w, h, bits) = (usize::from(grid.width), usize::from(grid.height), grid.bits);
     let mut decided = Vec::with_capacity(w * h);
     // The encoder knows each cell's value; `code_cells` asks about it cell by cell.

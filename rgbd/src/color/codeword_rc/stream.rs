@@ -3,8 +3,10 @@
 
 use semlink_proto::codewords::CodewordGrid;
 
-use super::{decode_with, encode_with, is_temporal, CodewordRcError, Model, MAX_RATE_TOLERANCE};
-use crate::color::codeword_choice::{CodeChoiceError, CodeDistances, RateChoice};
+use super::{decode_with, encode_with, is_temporal, CodewordRcError, Model};
+use crate::color::codeword_choice::{
+    check_rate_tolerance, CodeChoiceError, CodeDistances, RateChoice, DEFAULT_RATE_TOLERANCE,
+};
 
 /// The edge's side of a grid stream: each frame's grid coded against the one
 /// before it, an intra grid (a keyframe) every `keyframe_interval` frames and
@@ -25,7 +27,7 @@ impl GridStreamEncoder {
             previous: None,
             keyframe_interval,
             since_keyframe: 0,
-            rate_tolerance: crate::color::codeword_choice::DEFAULT_RATE_TOLERANCE,
+            rate_tolerance: DEFAULT_RATE_TOLERANCE,
         }
     }
 
@@ -38,10 +40,7 @@ impl GridStreamEncoder {
     /// Codes [`encode_choosing`](Self::encode_choosing)'s grids with
     /// rate-aware code choice at `tolerance` mean quantization errors.
     pub fn with_rate_tolerance(mut self, tolerance: f32) -> Result<Self, CodeChoiceError> {
-        if !(0.0..=MAX_RATE_TOLERANCE).contains(&tolerance) {
-            return Err(CodeChoiceError::Tolerance(tolerance));
-        }
-        self.rate_tolerance = tolerance;
+        self.rate_tolerance = check_rate_tolerance(tolerance)?;
         Ok(self)
     }
 
@@ -63,9 +62,6 @@ impl GridStreamEncoder {
             }
             _ => None,
         };
-        if self.keyframe_due() {
-            self.previous = None;
-        }
         Ok(self.code(&nearest, choice.as_ref()))
     }
 
@@ -78,24 +74,16 @@ impl GridStreamEncoder {
         self.keyframe_interval > 0 && self.since_keyframe >= self.keyframe_interval
     }
 
-    /// The grid the next one will be coded against; `None`: it will be intra.
-    pub fn next_reference(&self) -> Option<&CodewordGrid> {
-        self.previous
-            .as_ref()
-            .map(|(g, _)| g)
-            .filter(|_| !self.keyframe_due())
-    }
-
     pub fn encode(&mut self, grid: CodewordGrid) -> Vec<u8> {
-        if self.keyframe_due() {
-            self.previous = None;
-        }
         self.code(&grid, None)
     }
 
-    /// Codes against the previous grid, carrying its contexts; what is sent
-    /// becomes the next grid's reference.
+    /// Codes against the previous grid, carrying its contexts (intra when a
+    /// keyframe is due); what is sent becomes the next grid's reference.
     fn code(&mut self, nearest: &CodewordGrid, choice: Option<&RateChoice<'_>>) -> Vec<u8> {
+        if self.keyframe_due() {
+            self.previous = None;
+        }
         let previous = self.previous.as_ref().map(|(g, m)| (g, Some(m)));
         let (data, sent, contexts) = encode_with(nearest, previous, choice);
         self.since_keyframe = if is_temporal(&data) == Some(true) {
