@@ -1,16 +1,19 @@
 //! Rate-aware code choice on the edge: where a cell's nearest codeword is
 //! only a little nearer than one the grid coder gets almost for free (the
 //! previous frame's code at this cell moved by the frame's shift, the left
-//! neighbour's, the upper one's: the first questions [`super::codeword_rc`]
-//! asks), send the cheap one. H.264 encoders do the same with skip blocks:
+//! neighbour's, the upper one's, a recent successor of the previous code: the
+//! questions [`super::codeword_rc`] asks before a literal), send the cheap one. H.264 encoders do the same with skip blocks:
 //! a 30 fps stream's cells mostly re-find the code they had, or a neighbour
 //! of it, and a repeated code costs a fraction of a bit where a changed one
 //! costs the 8-bit literal.
 //!
 //! The choice is made inside the coder ([`super::codeword_rc`]), as a
-//! rate–distortion trade: a cell takes the first candidate the coder asks
-//! about whose extra distance is worth less than the bits it saves, and a cell
-//! sent literally takes the code of least distance plus priced bits.
+//! rate–distortion trade: of every way the coder could send the cell (a yes
+//! to one of its questions, after the noes before it, or a literal) it takes
+//! the one of least extra distance plus `lambda` times its bits, priced from
+//! the coder's adaptive state at that moment. Taking the first acceptable
+//! question instead, as this did at first, costs 5 % more bytes at the same
+//! latent error on fr1/rpy.
 //!
 //! Each cell is judged against its own embedding in this frame, not the
 //! frame before's, so the error a repeat admits never accumulates over frames:
@@ -19,6 +22,7 @@
 
 use semlink_proto::codewords::CodewordGrid;
 
+use crate::color::codeword_rc::{Model, Questions};
 use crate::range_coder::Bit;
 
 /// `tolerance`: the frame's mean quantization errors one literal's worth of
@@ -79,7 +83,7 @@ pub(crate) struct RateChoice<'a> {
 }
 
 /// The price of sending `v` through the literal bit tree as it stands.
-fn literal_price(tree: &[Bit], v: u16, bits: u8) -> f32 {
+pub(crate) fn literal_price(tree: &[Bit], v: u16, bits: u8) -> f32 {
     let mut node = 1usize;
     let mut total = 0.0;
     for b in (0..bits).rev() {
@@ -132,46 +136,61 @@ impl<'a> RateChoice<'a> {
         self.distances.at(cell, code) - self.distances.at(cell, nearest)
     }
 
-    /// Whether the cell whose nearest code is `nearest` is sent as
-    /// `candidate`, asked with the coder's `flag` and literal `tree`: what a
-    /// yes saves against refusing and sending the nearest literally.
-    pub(crate) fn accepts(
+    /// How the cell whose nearest code is `nearest` is sent, given the
+    /// coder's `questions` and `model` as they stand: the answer (which
+    /// question gets a yes, or none) and the code, of least distance plus
+    /// priced bits over every way the coder could send it.
+    pub(crate) fn choose(
         &self,
         cell: usize,
         nearest: u16,
-        candidate: u16,
-        flag: Bit,
-        tree: &[Bit],
+        questions: Questions<'_>,
+        model: &Model,
         bits: u8,
-    ) -> bool {
-        if candidate == nearest {
-            return true;
-        }
+    ) -> (Option<usize>, u16) {
+        let exact = questions.iter().position(|q| q.1 == nearest);
         if self.lambda <= 0.0 {
-            return false;
+            return (exact, nearest);
         }
-        let saved = flag.price(false) + literal_price(tree, nearest, bits) - flag.price(true);
-        self.excess(cell, nearest, candidate) <= self.lambda * saved
+        // Bits of the "no"s before each question.
+        let mut refused = 0.0;
+        let mut best = (None, nearest, f32::INFINITY);
+        for (j, &(context, code)) in questions.iter().enumerate() {
+            let cost = self.excess(cell, nearest, code)
+                + self.lambda * (refused + model.price(context, true));
+            if cost < best.2 {
+                best = (Some(j), code, cost);
+            }
+            refused += model.price(context, false);
+        }
+        if exact.is_none() {
+            let v = self.cheapest_literal(cell, nearest, questions, model.tree(), bits);
+            let cost = self.excess(cell, nearest, v)
+                + self.lambda * (refused + literal_price(model.tree(), v, bits));
+            if cost < best.2 {
+                best = (None, v, cost);
+            }
+        }
+        (best.0, best.1)
     }
 
-    /// The literal that minimises distance plus priced bits under `tree`.
-    pub(crate) fn cheapest_literal(
+    /// The literal that minimises distance plus priced bits under `tree`,
+    /// other than the codes the questions offered.
+    fn cheapest_literal(
         &self,
         cell: usize,
         nearest: u16,
+        questions: Questions<'_>,
         tree: &[Bit],
         bits: u8,
     ) -> u16 {
-        if self.lambda <= 0.0 {
-            return nearest;
-        }
         let cost = |v: u16| literal_price(tree, v, bits);
         let mut best = (nearest, self.lambda * cost(nearest));
         // No literal saves more than its own price.
         let reach = best.1;
         for code in 0..self.known as u16 {
             let excess = self.excess(cell, nearest, code);
-            if code != nearest && excess < reach {
+            if code != nearest && excess < reach && !questions.iter().any(|q| q.1 == code) {
                 let j = excess + self.lambda * cost(code);
                 if j < best.1 {
                     best = (code, j);
@@ -245,6 +264,16 @@ mod tests {
         let previous = CodewordGrid::new(4, 1, 2, vec![2, 3, 3, 3]).unwrap();
         // Cell 0 repeats 2 (0.1 worse), cell 1 keeps 0 (3 would cost 9).
         assert_eq!(sent(&g, Some(&previous), &d, 1.5).indices, vec![2, 0, 3, 3]);
+    }
+
+    #[test]
+    fn an_acceptable_question_gives_way_to_a_cheaper_one_after_it() {
+        // Cell 1 (1.45): the previous frame's 2 is 0.1 farther than its
+        // nearest 1, worth the bits of one "no" and a literal; but its left
+        // neighbour has 1, for one more "no": 0.15 in all against 0.175.
+        let (g, d) = frame(&[1.0, 1.45, 3.0, 3.0]);
+        let previous = CodewordGrid::new(4, 1, 2, vec![1, 2, 3, 3]).unwrap();
+        assert_eq!(sent(&g, Some(&previous), &d, 1.5).indices, vec![1, 1, 3, 3]);
     }
 
     #[test]

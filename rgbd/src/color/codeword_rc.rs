@@ -3,18 +3,22 @@
 //! `semlink_proto::codewords`, still read).
 //!
 //! Each index is coded with the LZMA-style adaptive binary range coder the
-//! depth codec uses, in raster order, as the first of these that holds:
+//! depth codec uses, in raster order, as a series of yes/no questions "is it
+//! this code?", each under its own adaptive context, the first yes naming it:
 //! the same index as the previous frame's at this cell moved by the frame's
 //! global shift (temporal frames only: the encoder picks the shift, within
 //! ±[`MAX_SHIFT`] cells, that repeats most codes — a turning camera moves the
-//! whole grid; context: whether the cells to the left and above were), the same as the left
+//! whole grid; context: whether the cells to the left and above were, and
+//! whether the reference cell was in the frame before), the same as the left
 //! neighbour's (context: whether left and up agree), the same as the upper
-//! neighbour's, or else the index itself through a bit tree of `2^bits`
-//! adaptive nodes. A candidate already ruled out (equal to one that was
-//! refused) is skipped by both ends. A 30 fps stream repeats most of its
-//! codes from frame to frame, which the temporal frames turn into a fraction
-//! of a bit per cell; like H.264's P frames they decode only on top of the
-//! frame before them.
+//! neighbour's, then (temporal frames with flag bit 2) one of the
+//! last 8 codes that replaced the reference code at any cell,
+//! latest first — a code at the edge of two flips between the same few — or
+//! else the index itself through a bit tree of `2^bits` adaptive nodes. A
+//! code already asked about is not asked again, by both ends. A 30 fps
+//! stream repeats most of its codes from frame to frame, which the temporal
+//! frames turn into a fraction of a bit per cell; like H.264's P frames they
+//! decode only on top of the frame before them.
 //!
 //! A stream's temporal grids go on with the adaptive contexts the frame before
 //! ended with (flag bit 1), so that a frame of few literals, which rate-aware
@@ -23,13 +27,13 @@
 //!
 //! Layout: byte 0 version ([`RC_FORMAT_VERSION`]), 1 bits per index, 2..4 grid
 //! width (u16 LE), 4..6 height, 6 flags (bit 0: temporal, bit 1: contexts
-//! carried), 7 and 8 the shift
+//! carried, bit 2: successors asked), 7 and 8 the shift
 //! in cells (x, y; i8), then the range coder's bytes.
 
 use semlink_proto::codewords::{CodewordGrid, MAX_BITS};
 
 use super::codeword_choice::RateChoice;
-use crate::range_coder::{Bit, Decoder, Encoder};
+use crate::range_coder::{Decoder, Encoder};
 
 /// The format version byte of an entropy-coded grid.
 pub const RC_FORMAT_VERSION: u8 = 2;
@@ -38,6 +42,9 @@ pub const RC_HEADER_BYTES: usize = 9;
 const FLAG_TEMPORAL: u8 = 1;
 /// The contexts go on from the reference frame's (temporal grids only).
 const FLAG_CARRIED: u8 = 2;
+/// A changed cell is asked about the codes that last replaced its reference
+/// code (temporal grids only; grids without it decode as before it was added).
+const FLAG_SUCCESSORS: u8 = 4;
 /// The largest global shift, in cells, a temporal grid names.
 pub const MAX_SHIFT: i8 = 4;
 
@@ -62,35 +69,6 @@ pub enum CodewordRcError {
     Flags(u8),
     #[error("grid shift ({0}, {1}) beyond ±{MAX_SHIFT} cells")]
     Shift(i8, i8),
-}
-
-/// The contexts: fresh for an intra grid; a temporal grid flagged
-/// [`FLAG_CARRIED`] goes on from those its reference frame ended with (a
-/// run's grids decode in order anyway), so a sparse frame of few literals
-/// does not relearn the literal tree from nothing.
-#[derive(Clone)]
-pub(crate) struct Model {
-    /// Context: the outcome at the reference cell in the frame before (carried
-    /// contexts only: a still region stays still), at the cell to the left
-    /// and at the cell above.
-    same_as_previous: [Bit; 27],
-    same_as_left: [Bit; 2],
-    same_as_up: Bit,
-    tree: Vec<Bit>,
-    /// This frame's temporal outcome per cell, the next one's context.
-    outcomes: Vec<u8>,
-}
-
-impl Model {
-    fn new(bits: u8) -> Self {
-        Self {
-            same_as_previous: [Bit::default(); 27],
-            same_as_left: [Bit::default(); 2],
-            same_as_up: Bit::default(),
-            tree: vec![Bit::default(); 1usize << bits],
-            outcomes: Vec::new(),
-        }
-    }
 }
 
 /// The shift (x, y) within ±[`MAX_SHIFT`] at which `previous` repeats most of
@@ -129,82 +107,6 @@ pub fn is_temporal(data: &[u8]) -> Option<bool> {
         .then(|| data[6] & FLAG_TEMPORAL != 0)
 }
 
-/// One cell's coding decisions, shared by both ends so that they stay mirror
-/// images: `choose` answers "is the value this candidate?".
-/// The previous frame's grid and the shift (x, y) its cells are read at.
-type Reference<'a> = (&'a [u16], (i8, i8));
-
-/// Outcome of a cell's temporal flag, the context of its neighbours' flags.
-const NO_FLAG: u8 = 0;
-const REPEATED: u8 = 1;
-const CHANGED: u8 = 2;
-
-fn code_cells(
-    width: usize,
-    height: usize,
-    previous: Option<Reference<'_>>,
-    model: &mut Model,
-    out: &mut Vec<u16>,
-    mut flag: impl FnMut(&mut Bit, &[Bit], u16, usize) -> bool,
-    mut literal: impl FnMut(&mut [Bit], usize) -> u16,
-) {
-    let mut outcomes = vec![NO_FLAG; width];
-    // The frame before's outcomes (empty when the contexts are fresh).
-    let before = std::mem::take(&mut model.outcomes);
-    let mut now = vec![NO_FLAG; width * height];
-    for y in 0..height {
-        let mut left_outcome = NO_FLAG;
-        for (x, above) in outcomes.iter_mut().enumerate() {
-            let i = y * width + x;
-            let left = (x > 0).then(|| out[i - 1]);
-            let up = (y > 0).then(|| out[i - width]);
-            let mut refused: [Option<u16>; 2] = [None; 2];
-            let source = previous.and_then(|(_, (dx, dy))| {
-                let (sx, sy) = (x as i64 + i64::from(dx), y as i64 + i64::from(dy));
-                ((0..width as i64).contains(&sx) && (0..height as i64).contains(&sy))
-                    .then(|| sy as usize * width + sx as usize)
-            });
-            let reference = previous.zip(source).map(|((prev, _), j)| prev[j]);
-            let up_outcome = std::mem::replace(above, NO_FLAG);
-            if let Some(p) = reference {
-                let was = source
-                    .and_then(|j| before.get(j))
-                    .copied()
-                    .unwrap_or(NO_FLAG);
-                let ctx =
-                    usize::from(was) * 9 + usize::from(left_outcome) * 3 + usize::from(up_outcome);
-                let same = flag(&mut model.same_as_previous[ctx], &model.tree, p, i);
-                *above = if same { REPEATED } else { CHANGED };
-                left_outcome = *above;
-                now[i] = *above;
-                if same {
-                    out.push(p);
-                    continue;
-                }
-                refused[0] = Some(p);
-            } else {
-                left_outcome = NO_FLAG;
-            }
-            if let Some(l) = left.filter(|l| refused[0] != Some(*l)) {
-                let ctx = usize::from(up == Some(l));
-                if flag(&mut model.same_as_left[ctx], &model.tree, l, i) {
-                    out.push(l);
-                    continue;
-                }
-                refused[1] = Some(l);
-            }
-            if let Some(u) = up.filter(|u| !refused.contains(&Some(*u))) {
-                if flag(&mut model.same_as_up, &model.tree, u, i) {
-                    out.push(u);
-                    continue;
-                }
-            }
-            out.push(literal(&mut model.tree, i));
-        }
-    }
-    model.outcomes = now;
-}
-
 /// Codes `grid`, against `previous` (the frame before, same shape) when given.
 pub fn encode(grid: &CodewordGrid, previous: Option<&CodewordGrid>) -> Vec<u8> {
     let (data, sent, _) = encode_with(grid, previous.map(|p| (p, None)), None);
@@ -234,12 +136,12 @@ pub(crate) fn encode_with(
     out.extend(grid.width.to_le_bytes());
     out.extend(grid.height.to_le_bytes());
     out.push(match (previous.is_some(), carried.is_some()) {
-        (true, true) => FLAG_TEMPORAL | FLAG_CARRIED,
-        (true, false) => FLAG_TEMPORAL,
+        (true, true) => FLAG_TEMPORAL | FLAG_SUCCESSORS | FLAG_CARRIED,
+        (true, false) => FLAG_TEMPORAL | FLAG_SUCCESSORS,
         (false, _) => 0,
     });
     out.extend([shift.0 as u8, shift.1 as u8]);
-    let enc = std::cell::RefCell::new(Encoder::new(out));
+    let mut enc = Encoder::new(out);
     let mut model = carried.cloned().unwrap_or_else(|| Model::new(grid.bits));
     let (w, h, bits) = (usize::from(grid.width), usize::from(grid.height), grid.bits);
     let mut decided = Vec::with_capacity(w * h);
@@ -248,36 +150,41 @@ pub(crate) fn encode_with(
     code_cells(
         w,
         h,
-        previous.map(|p| (p.indices.as_slice(), shift)),
+        previous.map(|p| Reference {
+            indices: &p.indices,
+            shift,
+            successors: true,
+        }),
         &mut model,
         &mut decided,
-        |p, tree, candidate, cell| {
-            let same = match choice {
-                Some(c) => c.accepts(cell, value[cell], candidate, *p, tree, bits),
-                None => candidate == value[cell],
+        |model, questions, cell| {
+            let (yes, v) = match choice {
+                Some(c) => c.choose(cell, value[cell], questions, model, bits),
+                None => (
+                    questions.iter().position(|q| q.1 == value[cell]),
+                    value[cell],
+                ),
             };
-            enc.borrow_mut().bit(p, same);
-            same
-        },
-        |tree, cell| {
-            let v = match choice {
-                Some(c) => c.cheapest_literal(cell, value[cell], tree, bits),
-                None => value[cell],
-            };
+            for (j, &(context, code)) in questions.iter().enumerate() {
+                enc.bit(model.bit(context), yes == Some(j));
+                if yes == Some(j) {
+                    return (code, yes);
+                }
+            }
             let mut node = 1usize;
             for b in (0..bits).rev() {
                 let bit = (v >> b) & 1 == 1;
-                enc.borrow_mut().bit(&mut tree[node], bit);
+                enc.bit(&mut model.tree[node], bit);
                 node = node * 2 + usize::from(bit);
             }
-            v
+            (v, None)
         },
     );
     let sent = CodewordGrid {
         indices: decided,
         ..grid.clone()
     };
-    (enc.into_inner().finish(), sent, model)
+    (enc.finish(), sent, model)
 }
 
 /// Decodes a grid of the model's `expected` shape (width, height, bits); a
@@ -314,7 +221,10 @@ fn decode_with(
     }
     let flags = data[6];
     let carries = flags & FLAG_CARRIED != 0;
-    if flags & !(FLAG_TEMPORAL | FLAG_CARRIED) != 0 || (carries && flags & FLAG_TEMPORAL == 0) {
+    let temporal_only = FLAG_CARRIED | FLAG_SUCCESSORS;
+    if flags & !(FLAG_TEMPORAL | temporal_only) != 0
+        || (flags & temporal_only != 0 && flags & FLAG_TEMPORAL == 0)
+    {
         return Err(CodewordRcError::Flags(flags));
     }
     let shift = (data[7] as i8, data[8] as i8);
@@ -336,12 +246,16 @@ fn decode_with(
     }
     let previous = if flags & FLAG_TEMPORAL != 0 {
         let (p, _) = previous.ok_or(CodewordRcError::ReferenceLost)?;
-        Some((p.indices.as_slice(), shift))
+        Some(Reference {
+            indices: &p.indices,
+            shift,
+            successors: flags & FLAG_SUCCESSORS != 0,
+        })
     } else {
         None
     };
     let body = &data[RC_HEADER_BYTES..];
-    let dec = std::cell::RefCell::new(Decoder::new(body));
+    let mut dec = Decoder::new(body);
     let mut indices = Vec::with_capacity(w * h);
     code_cells(
         w,
@@ -349,17 +263,21 @@ fn decode_with(
         previous,
         &mut model,
         &mut indices,
-        |p, _, _, _| dec.borrow_mut().bit(p),
-        |tree, _| {
+        |model, questions, _| {
+            for (j, &(context, code)) in questions.iter().enumerate() {
+                if dec.bit(model.bit(context)) {
+                    return (code, Some(j));
+                }
+            }
             let mut node = 1usize;
             for _ in 0..bits {
-                let bit = dec.borrow_mut().bit(&mut tree[node]);
+                let bit = dec.bit(&mut model.tree[node]);
                 node = node * 2 + usize::from(bit);
             }
-            (node - (1usize << bits)) as u16
+            ((node - (1usize << bits)) as u16, None)
         },
     );
-    if dec.borrow().overrun() {
+    if dec.overrun() {
         return Err(CodewordRcError::Truncated(body.len()));
     }
     let grid = CodewordGrid {
@@ -371,7 +289,11 @@ fn decode_with(
     Ok((grid, model))
 }
 
+mod cells;
 mod stream;
+
+use cells::{code_cells, Reference};
+pub(crate) use cells::{Model, Questions};
 pub use stream::{GridStreamDecoder, GridStreamEncoder, GridStreamError};
 
 #[cfg(test)]

@@ -177,7 +177,7 @@ fn a_stream_carries_its_contexts_and_only_an_in_order_decoder_has_them() {
     assert_eq!(coded[0][6], 0, "intra: fresh contexts");
     assert!(coded[1..]
         .iter()
-        .all(|d| d[6] == FLAG_TEMPORAL | FLAG_CARRIED));
+        .all(|d| d[6] == FLAG_TEMPORAL | FLAG_SUCCESSORS | FLAG_CARRIED));
     let mut dec = GridStreamDecoder::default();
     for (i, d) in coded.iter().enumerate() {
         assert_eq!(dec.decode(d, (40, 30, 8), i as u64 + 1).unwrap(), grids[i]);
@@ -200,4 +200,60 @@ fn a_stream_carries_its_contexts_and_only_an_in_order_decoder_has_them() {
         decode(&bad, (40, 30, 8), None),
         Err(CodewordRcError::Flags(FLAG_CARRIED))
     );
+    bad[6] = FLAG_SUCCESSORS;
+    assert_eq!(
+        decode(&bad, (40, 30, 8), None),
+        Err(CodewordRcError::Flags(FLAG_SUCCESSORS))
+    );
+}
+
+#[test]
+fn a_change_back_and_forth_is_cheap_once_its_successor_is_known() {
+    // Every 5th cell flips between two codes from frame to frame, as a VQ
+    // code at the edge of two does.
+    let base = grid(40, 30, 8, 0);
+    let flipped = |i: usize| {
+        let mut g = base.clone();
+        for (c, v) in g.indices.iter_mut().enumerate() {
+            if c % 5 == 0 && i % 2 == 1 {
+                *v = (*v + 1 + (c as u16 % 7) * 17) % 256;
+            }
+        }
+        g
+    };
+    let grids: Vec<CodewordGrid> = (0..5).map(flipped).collect();
+    let mut enc = GridStreamEncoder::new(0);
+    let coded: Vec<Vec<u8>> = grids.iter().map(|g| enc.encode(g.clone())).collect();
+    let mut dec = GridStreamDecoder::default();
+    for (i, d) in coded.iter().enumerate() {
+        assert_eq!(dec.decode(d, (40, 30, 8), i as u64 + 1).unwrap(), grids[i]);
+    }
+    // Frames 1 and 2 send each change as a literal; 3 and 4 find it among the
+    // successors of the code it replaces.
+    let (first, again) = (coded[1].len(), coded[3].len());
+    assert!(again * 2 < first, "{again} B, the first time {first} B");
+}
+
+#[test]
+fn grids_from_before_successors_decode_as_they_did() {
+    // A stream of 12x6 grids from the coder before FLAG_SUCCESSORS (intra,
+    // then two carried temporal grids: flags 3).
+    let coded: [&[u8]; 3] = [
+        &[
+            2, 8, 12, 0, 6, 0, 0, 0, 0, 0, 0, 228, 117, 28, 199, 213, 149, 73, 243, 181, 49, 144,
+            212, 182, 53, 152, 227, 95, 63,
+        ],
+        &[
+            2, 8, 12, 0, 6, 0, 3, 1, 0, 0, 242, 220, 164, 0, 106, 211, 67, 196, 132, 255, 194,
+        ],
+        &[
+            2, 8, 12, 0, 6, 0, 3, 1, 0, 0, 250, 38, 95, 65, 167, 160, 111, 223, 165,
+        ],
+    ];
+    let mut dec = GridStreamDecoder::default();
+    for (i, d) in coded.iter().enumerate() {
+        let mut g = grid(12, 6, 8, i as u16);
+        g.indices[5 + i] = 3 * i as u16;
+        assert_eq!(dec.decode(d, (12, 6, 8), i as u64 + 1).unwrap(), g);
+    }
 }
