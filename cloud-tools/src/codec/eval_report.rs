@@ -89,6 +89,32 @@ pub struct H264Ratio {
     pub smallest_h264_psnr_db: Option<f64>,
 }
 
+/// One curve per codec, and for ours one per model — its nearest-code point
+/// and its rate-aware points (labelled `<model>-t<T>`) on one line — so that no
+/// line joins one model's points to another's. `(method, label, point)`.
+fn curves<'a>(points: impl Iterator<Item = (&'a str, &'a str, Option<(f64, f64)>)>) -> Vec<Series> {
+    let mut by_curve: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    for (method, label, point) in points {
+        let curve = if method.starts_with("ours") {
+            match label.rsplit_once("-t") {
+                Some((model, t)) if t.parse::<f32>().is_ok() => model.to_string(),
+                _ => label.to_string(),
+            }
+        } else {
+            method.to_string()
+        };
+        by_curve.entry(curve).or_default().extend(point);
+    }
+    by_curve
+        .into_iter()
+        .filter(|(_, pts)| !pts.is_empty())
+        .map(|(name, mut pts)| {
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            Series::new(name, pts)
+        })
+        .collect()
+}
+
 pub(super) fn write_plots(
     out: &Path,
     psnr: &BTreeMap<String, BTreeMap<String, f64>>,
@@ -131,17 +157,18 @@ pub(super) fn write_plots(
         "MS-SSIM",
         &by_snr(ssim),
     )?;
-    let rd_series: Vec<Series> = rd
-        .iter()
-        .map(|(k, v)| {
-            let mut pts: Vec<(f64, f64)> = v.iter().map(|p| (p.bpp.log10(), p.psnr_db)).collect();
-            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-            Series::new(k.clone(), pts)
+    let rd_series = curves(rd.iter().flat_map(|(method, v)| {
+        v.iter().map(move |p| {
+            (
+                method.as_str(),
+                p.label.as_str(),
+                Some((p.bpp.log10(), p.psnr_db)),
+            )
         })
-        .collect();
+    }));
     plot(
         "rd.png",
-        "rate-distortion, no channel errors",
+        "rate-distortion, no channel errors (ours: a curve per model, rate tolerance 0 and up)",
         "log10 bits per pixel",
         "PSNR (dB)",
         &rd_series,
@@ -168,17 +195,12 @@ pub(super) fn write_plots(
         &t_series,
     )?;
     let task_series = |y: fn(&super::eval_task::TaskPoint) -> Option<f64>| -> Vec<Series> {
-        task.iter()
-            .map(|(k, v)| {
-                let mut pts: Vec<(f64, f64)> = v
-                    .iter()
-                    .filter_map(|p| Some((p.bytes_per_frame?.log10(), y(p)?)))
-                    .collect();
-                pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-                Series::new(k.clone(), pts)
+        curves(task.iter().flat_map(|(method, v)| {
+            v.iter().map(move |p| {
+                let point = p.bytes_per_frame.zip(y(p)).map(|(b, v)| (b.log10(), v));
+                (method.as_str(), p.label.as_str(), point)
             })
-            .filter(|s| !s.points.is_empty())
-            .collect()
+        }))
     };
     if !task.is_empty() {
         plot(
@@ -346,5 +368,28 @@ impl EvalReport {
         }
         s.push_str(&format!("plots: {}\n", self.plots.join(", ")));
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::curves;
+
+    #[test]
+    fn each_model_is_one_curve_from_its_nearest_codes_through_its_tolerances() {
+        let points = [
+            ("h264", "qp51", Some((-1.6, 24.5))),
+            ("h264", "qp46", Some((-1.5, 26.6))),
+            ("ours", "ours", Some((-1.8, 23.7))),
+            ("ours", "ours-d8-k256", Some((-1.3, 25.8))),
+            ("ours-rate-aware", "ours-t1", Some((-2.0, 23.1))),
+            ("ours-rate-aware", "ours-d8-k256-t2.5", Some((-1.6, 24.9))),
+            ("raw", "raw", None),
+        ];
+        let series = curves(points.into_iter());
+        let names: Vec<&str> = series.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["h264", "ours", "ours-d8-k256"]);
+        assert_eq!(series[1].points, [(-2.0, 23.1), (-1.8, 23.7)]);
+        assert_eq!(series[2].points, [(-1.6, 24.9), (-1.3, 25.8)]);
     }
 }
