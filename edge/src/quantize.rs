@@ -103,7 +103,7 @@ impl ColorCodec for LearnedColorCodec {
             .encoder
             .encode_into_stream(&mut self.stream, rgb, self.snr_db)
             .map_err(|e| RgbdError::ColorCodec {
-                codec: format!("learned-{}", self.model_id),
+                codec: self.name(),
                 why: e.to_string(),
             })?;
         Ok(ColorPayload {

@@ -164,9 +164,9 @@ impl<'a> RateChoice<'a> {
             refused += model.price(context, false);
         }
         if exact.is_none() {
-            let v = self.cheapest_literal(cell, nearest, questions, model.tree(), bits);
-            let cost = self.excess(cell, nearest, v)
-                + self.lambda * (refused + literal_price(model.tree(), v, bits));
+            let (v, excess, price) =
+                self.cheapest_literal(cell, nearest, questions, model.tree(), bits);
+            let cost = excess + self.lambda * (refused + price);
             if cost < best.2 {
                 best = (None, v, cost);
             }
@@ -175,7 +175,8 @@ impl<'a> RateChoice<'a> {
     }
 
     /// The literal that minimises distance plus priced bits under `tree`,
-    /// other than the codes the questions offered.
+    /// other than the codes the questions offered: the code, its extra
+    /// distance and its price in bits.
     fn cheapest_literal(
         &self,
         cell: usize,
@@ -183,21 +184,23 @@ impl<'a> RateChoice<'a> {
         questions: Questions<'_>,
         tree: &[Bit],
         bits: u8,
-    ) -> u16 {
-        let cost = |v: u16| literal_price(tree, v, bits);
-        let mut best = (nearest, self.lambda * cost(nearest));
+    ) -> (u16, f32, f32) {
+        let price = literal_price(tree, nearest, bits);
+        let mut best = (nearest, self.excess(cell, nearest, nearest), price);
         // No literal saves more than its own price.
-        let reach = best.1;
+        let reach = self.lambda * price;
+        let mut least = reach;
         for code in 0..self.known as u16 {
             let excess = self.excess(cell, nearest, code);
             if code != nearest && excess < reach && !questions.iter().any(|q| q.1 == code) {
-                let j = excess + self.lambda * cost(code);
-                if j < best.1 {
-                    best = (code, j);
+                let price = literal_price(tree, code, bits);
+                let j = excess + self.lambda * price;
+                if j < least {
+                    (best, least) = ((code, excess, price), j);
                 }
             }
         }
-        best.0
+        best
     }
 }
 

@@ -140,6 +140,13 @@ pub(super) fn code_cells(
             let up_outcome = std::mem::replace(above, NO_FLAG);
             let mut questions = [(Context::Up, 0u16); 3 + SUCCESSORS];
             let mut asked = 0;
+            // A code asked about already is not asked again.
+            let mut ask = |question: (Context, u16)| {
+                if !questions[..asked].iter().any(|q| q.1 == question.1) {
+                    questions[asked] = question;
+                    asked += 1;
+                }
+            };
             if let Some(p) = reference {
                 let was = source
                     .and_then(|j| before.get(j))
@@ -147,27 +154,21 @@ pub(super) fn code_cells(
                     .unwrap_or(NO_FLAG);
                 let ctx =
                     usize::from(was) * 9 + usize::from(left_outcome) * 3 + usize::from(up_outcome);
-                questions[0] = (Context::Previous(ctx), p);
-                asked = 1;
+                ask((Context::Previous(ctx), p));
             }
-            if let Some(l) = left.filter(|l| reference != Some(*l)) {
-                questions[asked] = (Context::Left(usize::from(up == Some(l))), l);
-                asked += 1;
+            if let Some(l) = left {
+                ask((Context::Left(usize::from(up == Some(l))), l));
             }
-            if let Some(u) = up.filter(|u| !questions[..asked].iter().any(|q| q.1 == *u)) {
-                questions[asked] = (Context::Up, u);
-                asked += 1;
+            if let Some(u) = up {
+                ask((Context::Up, u));
             }
             // `get`: a reference grid built by hand may hold codes beyond 2^bits.
             let list = reference
                 .filter(|_| successors)
                 .and_then(|p| model.successors.get(usize::from(p)).copied());
-            if let Some(list) = list {
-                for (rank, &c) in list.iter().enumerate() {
-                    if c != NO_CODE && !questions[..asked].iter().any(|q| q.1 == c) {
-                        questions[asked] = (Context::Successor(rank), c);
-                        asked += 1;
-                    }
+            for (rank, &c) in list.iter().flatten().enumerate() {
+                if c != NO_CODE {
+                    ask((Context::Successor(rank), c));
                 }
             }
             let (code, yes) = cell(model, &questions[..asked], i);
